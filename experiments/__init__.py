@@ -1,0 +1,1 @@
+"""Command-line entry points: collect, train, evaluate, replicate (each a thin ``main()``)."""
