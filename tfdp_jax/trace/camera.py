@@ -16,15 +16,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from flax import struct
 
-
-def _check_shape(name: str, array: jnp.ndarray, shape: tuple[int, ...]) -> None:
-    if tuple(jnp.shape(array)) != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {tuple(jnp.shape(array))}")
-
-
-def _check_size(height: int, width: int) -> None:
-    if int(height) <= 0 or int(width) <= 0:
-        raise ValueError(f"height and width must be positive ints, got {height} x {width}")
+from tfdp_jax.trace.checks import check_image_size, check_shape
 
 
 def _normalize(v: jnp.ndarray) -> jnp.ndarray:
@@ -70,9 +62,9 @@ class Camera:
         cx = (width-1)/2, cy = (height-1)/2. ``T_cw`` is the 4x4 world -> camera transform
         (OpenCV axes), e.g. straight from a calibration.
         """
-        _check_size(height, width)
+        check_image_size(height, width)
         T_cw = jnp.asarray(T_cw, jnp.float32)
-        _check_shape("T_cw", T_cw, (4, 4))
+        check_shape("T_cw", T_cw, (4, 4))
         zero, one = jnp.zeros((), jnp.float32), jnp.ones((), jnp.float32)
         fx, fy, cx, cy = (jnp.asarray(x, jnp.float32) for x in (fx, fy, cx, cy))
         K = jnp.stack([jnp.stack([fx, zero, cx]), jnp.stack([zero, fy, cy]),
@@ -88,10 +80,10 @@ class Camera:
         ``fovy_deg`` is the vertical field of view in degrees. ``up`` must not be parallel to
         the viewing direction.
         """
-        _check_size(height, width)
+        check_image_size(height, width)
         eye, target, up = (jnp.asarray(a, jnp.float32) for a in (eye, target, up))
         for name, a in (("eye", eye), ("target", target), ("up", up)):
-            _check_shape(name, a, (3,))
+            check_shape(name, a, (3,))
         forward = _normalize(target - eye)
         right = _normalize(jnp.cross(forward, up))
         down = jnp.cross(forward, right)
@@ -110,10 +102,10 @@ class Camera:
         t_cw = -R_cw pos. ``fovy_deg`` is MuJoCo's vertical field of view in degrees; intrinsics
         as in ``look_at``. Jittable: ``pos``, ``xmat`` and ``fovy_deg`` may be traced.
         """
-        _check_size(height, width)
+        check_image_size(height, width)
         pos = jnp.asarray(pos, jnp.float32)
         xmat = jnp.asarray(xmat, jnp.float32)
-        _check_shape("pos", pos, (3,))
+        check_shape("pos", pos, (3,))
         if xmat.shape not in ((3, 3), (9,)):
             raise ValueError(f"xmat must have shape (3, 3) or (9,), got {xmat.shape}")
         R_wc = xmat.reshape(3, 3) * jnp.array([1.0, -1.0, -1.0], jnp.float32)

@@ -5,16 +5,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from tfdp_jax.trace.camera import Camera
+from tfdp_jax.trace.checks import check_shape
 
 MIN_DEPTH = 1e-6
 """A point is in front of the camera (``valid``) when its camera-frame depth exceeds this (metres)."""
-
-
-def _check_camera(camera: Camera) -> None:
-    if tuple(jnp.shape(camera.K)) != (3, 3):
-        raise ValueError(f"camera.K must have shape (3, 3), got {tuple(jnp.shape(camera.K))}")
-    if tuple(jnp.shape(camera.T_cw)) != (4, 4):
-        raise ValueError(f"camera.T_cw must have shape (4, 4), got {tuple(jnp.shape(camera.T_cw))}")
 
 
 def project(camera: Camera, points_w: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
@@ -38,7 +32,8 @@ def project(camera: Camera, points_w: jnp.ndarray) -> tuple[jnp.ndarray, jnp.nda
     Returns:
       uv: float32[..., 2]; depth: float32[...]; valid: bool[...].
     """
-    _check_camera(camera)
+    check_shape("camera.K", camera.K, (3, 3))
+    check_shape("camera.T_cw", camera.T_cw, (4, 4))
     points_w = jnp.asarray(points_w, jnp.float32)
     if points_w.ndim < 1 or points_w.shape[-1] != 3:
         raise ValueError(f"points_w must have shape [..., 3], got {points_w.shape}")

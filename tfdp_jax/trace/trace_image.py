@@ -1,0 +1,103 @@
+"""The trace image: the projected end-effector trace painted as an antialiased polyline."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from tfdp_jax.trace.checks import check_image_size, check_shape, check_trace
+
+COORD_LIMIT = 1e4
+"""Trace coordinates are clamped to [-COORD_LIMIT, COORD_LIMIT] px so float32 distances stay finite."""
+
+
+def _segments(uv: jnp.ndarray, valid: jnp.ndarray):
+    """Segment t runs from point t to point t+1 when both are valid, else it is the dot at point t.
+
+    Returns the start points p [T, 2], directions e = q - p [T, 2], the trace times at both ends
+    [T] (rank among valid points / (n_valid - 1), 0 at the first valid point, 1 at the last), and
+    whether each segment is drawn (point t valid) [T].
+    """
+    next_valid = jnp.concatenate([valid[1:], jnp.zeros((1,), bool)])
+    next_uv = jnp.concatenate([uv[1:], uv[-1:]])
+    q = jnp.where((valid & next_valid)[:, None], next_uv, uv)
+    rank = jnp.cumsum(valid) - 1
+    span = jnp.maximum(jnp.sum(valid) - 1, 1).astype(jnp.float32)
+    time_p = rank.astype(jnp.float32) / span
+    time_q = jnp.where(valid & next_valid, rank + 1, rank).astype(jnp.float32) / span
+    return uv, q - uv, time_p, time_q, valid
+
+
+def _closest_on_segment(pixel, p, e):
+    """The parameter s in [0, 1] of the point p + s·e closest to ``pixel`` and its squared distance."""
+    d = pixel - p
+    length2 = jnp.sum(e * e, axis=-1)
+    s = jnp.clip(jnp.sum(d * e, axis=-1) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    r = d - s[..., None] * e
+    return s, jnp.sum(r * r, axis=-1)
+
+
+def trace_image(uv, valid, height: int, width: int, thickness=1.0,
+                color=(1.0, 1.0, 1.0), color_by_time: bool = False,
+                start_color=(0.0, 0.0, 1.0), end_color=(1.0, 0.0, 0.0)) -> jnp.ndarray:
+    """Paints the trace on a black image: consecutive valid points joined by line segments.
+
+    A fixed-size trace buffer is supported: invalid points (unfilled slots, points behind the
+    camera) are skipped, a segment is drawn only between two consecutive valid points, and a
+    valid point with no valid successor is drawn as a dot. For each pixel centre x, with d the
+    distance to the nearest drawn segment, the coverage is the antialiased line profile
+
+        c(x) = clip(thickness / 2 + 1 - d, 0, 1)
+
+    (full inside the line's half-width, a 1 px linear edge), so every valid trace point inside
+    the image lights its nearest pixel (d <= √2/2), and pixels farther than thickness / 2 + 1 px
+    from the polyline are 0. The pixel's value is c(x) · colour, where colour is ``color``
+    (default white, so that channel 0 is the coverage itself), or with ``color_by_time`` the
+    linear ramp start_color + τ (end_color - start_color) (default blue -> red), τ in [0, 1]
+    the trace time of the nearest point on the polyline (0 at the first valid point, 1 at the
+    last, linear along each segment).
+
+    Cost: T·H·W point-segment distances (about 15 flops each), reduced by one fused argmin over
+    the T segments; T = 600 at 128 x 128 is ~10 M distances per image. Memory is O(H·W) when XLA
+    fuses the distance into the reduction, at worst O(T·H·W). Not meant to be differentiated.
+
+    Args:
+      uv: float[T, 2] trace points (u = column, v = row; pixel centres at integers).
+      valid: bool[T].
+      height, width: the image's shape (static ints).
+      thickness: line width in pixels, > 0.
+      color: float[3] in [0, 1], the colour of the whole trace.
+      color_by_time: colour by time instead (static bool).
+      start_color, end_color: float[3] in [0, 1], the ramp's ends.
+
+    Returns:
+      float32[H, W, 3] in [0, 1].
+    """
+    check_image_size(height, width)
+    uv = jnp.clip(jnp.asarray(uv, jnp.float32), -COORD_LIMIT, COORD_LIMIT)
+    valid = jnp.asarray(valid, bool)
+    check_trace(uv, valid)
+    colors = [jnp.asarray(c, jnp.float32) for c in (color, start_color, end_color)]
+    for name, c in zip(("color", "start_color", "end_color"), colors):
+        check_shape(name, c, (3,))
+    if jnp.ndim(thickness) != 0 or (isinstance(thickness, (int, float)) and not thickness > 0):
+        raise ValueError(f"thickness must be a scalar > 0, got {thickness!r}")
+    if uv.shape[0] == 0:
+        return jnp.zeros((height, width, 3), jnp.float32)
+
+    p, e, time_p, time_q, drawn = _segments(uv, valid)
+    rows, cols = jnp.meshgrid(jnp.arange(height, dtype=jnp.float32),
+                              jnp.arange(width, dtype=jnp.float32), indexing="ij")
+    pixels = jnp.stack([cols, rows], axis=-1)  # [H, W, 2] as (u, v)
+
+    _, dist2 = _closest_on_segment(pixels[:, :, None, :], p, e)  # [H, W, T]
+    nearest = jnp.argmin(jnp.where(drawn, dist2, jnp.inf), axis=-1)  # [H, W]
+
+    s, nearest_dist2 = _closest_on_segment(pixels, p[nearest], e[nearest])
+    any_drawn = jnp.any(valid)
+    coverage = jnp.where(any_drawn, jnp.clip(thickness / 2 + 1 - jnp.sqrt(nearest_dist2), 0, 1), 0)
+    if color_by_time:
+        tau = time_p[nearest] + s * (time_q[nearest] - time_p[nearest])
+        rgb = colors[1] + tau[..., None] * (colors[2] - colors[1])
+    else:
+        rgb = jnp.broadcast_to(colors[0], (height, width, 3))
+    return coverage[..., None] * rgb
