@@ -1,0 +1,129 @@
+"""The episode format on disk, and its validation at the boundary.
+
+A dataset is a folder of ``episode_NNN.npz`` files plus ``meta.json``. Each episode holds
+
+    global, side, wrist   uint8[T, H, W, 3]   the three cameras
+    ee_pos                float[T, 3]         end-effector position, base frame, metres
+    action                float[T, A]         absolute target (x, y, z) + grip in [0, 1]
+    camera_K              float[3, 3]         global camera intrinsics (OpenCV)
+    camera_T_cw           float[4, 4]         global camera world -> camera transform
+
+Everything is checked when it is read (shapes, dtypes, finiteness, a rigid ``camera_T_cw``, an
+upper-triangular ``camera_K`` with positive focal lengths); an error names the file, the field and
+what was expected. Nothing downstream checks again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+
+import numpy as np
+
+IMAGE_FIELDS = ("global", "side", "wrist")
+EPISODE_FIELDS = IMAGE_FIELDS + ("ee_pos", "action", "camera_K", "camera_T_cw")
+_EPISODE_NAME = re.compile(r"^episode_(\d+)\.npz$")
+_RIGID_TOL = 1e-4
+
+
+class EpisodeFormatError(ValueError):
+    """An episode file or ``meta.json`` does not follow the episode format."""
+
+
+def _fail(path: str, field: str, message: str) -> None:
+    raise EpisodeFormatError(f"{path}: field '{field}' {message}")
+
+
+def _require_shape(path, field, array, shape) -> None:
+    """``shape`` may hold None for a free dimension."""
+    ok = array.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, array.shape))
+    if not ok:
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        _fail(path, field, f"must have shape {want}, got {array.shape}")
+
+
+def _require_finite_float(path, field, array) -> None:
+    if not np.issubdtype(array.dtype, np.floating):
+        _fail(path, field, f"must be a float array, got dtype {array.dtype}")
+    if not np.all(np.isfinite(array)):
+        _fail(path, field, "contains NaN or inf")
+
+
+def _check_camera(path: str, K: np.ndarray, T_cw: np.ndarray) -> None:
+    if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
+        _fail(path, "camera_K", f"must be upper-triangular with K[2, 2] = 1, got {K.tolist()}")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        _fail(path, "camera_K", f"must have positive focal lengths, got fx={K[0, 0]}, fy={K[1, 1]}")
+    R = T_cw[:3, :3].astype(np.float64)
+    rigid = (np.allclose(R.T @ R, np.eye(3), atol=_RIGID_TOL)
+             and abs(np.linalg.det(R) - 1.0) < _RIGID_TOL
+             and np.array_equal(T_cw[3], np.array([0.0, 0.0, 0.0, 1.0], T_cw.dtype)))
+    if not rigid:
+        _fail(path, "camera_T_cw", "must be a rigid transform [[R, t], [0, 0, 0, 1]] with R a "
+              f"rotation (R^T R = I, det R = 1 within {_RIGID_TOL}), got {T_cw.tolist()}")
+
+
+def read_episode(path: str) -> dict[str, np.ndarray]:
+    """Reads and validates one ``episode_NNN.npz``; float fields come back as float32.
+
+    Raises:
+      EpisodeFormatError (a ValueError) naming the file and the field on any violation.
+    """
+    with np.load(path) as npz:
+        missing = [f for f in EPISODE_FIELDS if f not in npz.files]
+        if missing:
+            _fail(path, missing[0], f"is missing (an episode needs {', '.join(EPISODE_FIELDS)})")
+        episode = {f: npz[f] for f in EPISODE_FIELDS}
+
+    num_frames = episode["global"].shape[0] if episode["global"].ndim == 4 else None
+    height, width = (episode["global"].shape[1:3] if num_frames is not None else (None, None))
+    if not num_frames:
+        _fail(path, "global", f"must have shape (T, H, W, 3) with T >= 1, got {episode['global'].shape}")
+    for field in IMAGE_FIELDS:
+        _require_shape(path, field, episode[field], (num_frames, height, width, 3))
+        if episode[field].dtype != np.uint8:
+            _fail(path, field, f"must be uint8, got dtype {episode[field].dtype}")
+    _require_shape(path, "ee_pos", episode["ee_pos"], (num_frames, 3))
+    _require_shape(path, "action", episode["action"], (num_frames, None))
+    _require_shape(path, "camera_K", episode["camera_K"], (3, 3))
+    _require_shape(path, "camera_T_cw", episode["camera_T_cw"], (4, 4))
+    for field in ("ee_pos", "action", "camera_K", "camera_T_cw"):
+        _require_finite_float(path, field, episode[field])
+        episode[field] = episode[field].astype(np.float32)
+    _check_camera(path, episode["camera_K"], episode["camera_T_cw"])
+    return episode
+
+
+def episode_paths(directory: str) -> list[str]:
+    """The ``episode_NNN.npz`` files of a dataset folder, in episode-number order."""
+    if not os.path.isdir(directory):
+        raise EpisodeFormatError(f"{directory}: not a dataset folder")
+    numbered = [(int(m.group(1)), name) for name in os.listdir(directory)
+                if (m := _EPISODE_NAME.match(name))]
+    if not numbered:
+        raise EpisodeFormatError(f"{directory}: no episode_NNN.npz files")
+    return [os.path.join(directory, name) for _, name in sorted(numbered)]
+
+
+def read_meta(directory: str) -> dict:
+    """The dataset's ``meta.json`` (task, control rate, image size, action layout, counts)."""
+    path = os.path.join(directory, "meta.json")
+    if not os.path.isfile(path):
+        raise EpisodeFormatError(f"{path}: missing (a dataset folder needs meta.json)")
+    with open(path) as f:
+        try:
+            meta = json.load(f)
+        except json.JSONDecodeError as e:
+            raise EpisodeFormatError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise EpisodeFormatError(f"{path}: must hold a JSON object, got {type(meta).__name__}")
+    return meta
+
+
+def save_episode(path: str, episode: dict[str, np.ndarray]) -> None:
+    """Writes one episode (the fields of ``EPISODE_FIELDS``) as a compressed ``.npz``."""
+    missing = [f for f in EPISODE_FIELDS if f not in episode]
+    if missing:
+        raise ValueError(f"episode is missing field '{missing[0]}'")
+    np.savez_compressed(path, **{f: np.asarray(episode[f]) for f in EPISODE_FIELDS})
