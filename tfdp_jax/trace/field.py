@@ -18,7 +18,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from tfdp_jax.trace.checks import check_sigma, check_trace
+from tfdp_jax.trace.checks import check_image_size, check_sigma, check_trace
 
 
 def _gaussian_1d(centres: jnp.ndarray, size: int, sigma) -> jnp.ndarray:
@@ -36,17 +36,18 @@ def gaussian_field(uv, valid, height: int, width: int, sigma,
       valid: bool[T]; invalid points (behind the camera, unfilled buffer slots) add nothing.
       height, width: the field's shape (static).
       sigma: the Gaussian's standard deviation in pixels, > 0.
-      precision: passed to the (H x T)(T x W) matmul. On CPU both choices are exact float32
-        (measured: ~1e-6 relative to a float64 loop). On GPU, ``DEFAULT`` may run the product in
-        TF32 (10-bit mantissa) or bf16 passes, an expected ~1e-3 relative error; ``HIGHEST``
-        keeps float32, expected ~1e-6. These GPU figures are expectations, to be measured by the
-        GPU benchmark issue. HIGHEST is the default because the product is tiny
+      precision: passed to the (H x T)(T x W) matmul. On CPU both choices are plain float32
+        (measured on a 2-core CPU: <= 2.5e-6 relative per pixel against float64, T <= 1000).
+        On GPU, ``DEFAULT`` may run the product in TF32 (10-bit mantissa) or bf16 passes, an
+        expected ~1e-3 relative error; ``HIGHEST`` keeps float32, expected ~1e-6. These GPU
+        figures are expectations, to be measured by the GPU benchmark issue. HIGHEST is the default because the product is tiny
         (H·T·W = 4.9 M multiply-adds at 128 x 128, T = 300) and the field's cost is dominated by
         the T·(H + W) exponentials and memory traffic, so full precision costs almost nothing.
 
     Returns:
       float32[H, W], F[v, u]. Entries are >= 0; the maximum is at most the number of valid points.
     """
+    check_image_size(height, width)
     check_sigma(sigma)
     uv = jnp.asarray(uv, jnp.float32)
     valid = jnp.asarray(valid)
