@@ -1,0 +1,167 @@
+"""The policy's configuration: one frozen dataclass with the paper's values as defaults, and presets.
+
+Variants (paper, "Methods for Comparison"), all built from the same episode data:
+
+    dp          {global, side, wrist, ee_pos}                     Diffusion Policy
+    dp_histact  the same with a window of the past 8 observations  DP with history
+    tfdp_trace  {global, side, wrist, trace, ee_pos}              TF-DP with the trace image only
+    tfdp        {focused_global, side, wrist, trace, ee_pos}      full TF-DP (Ĩ = I ⊙ F replaces I)
+
+Actions follow Diffusion Policy's alignment: the model denoises ``horizon`` actions starting at
+the oldest observation, a_{t - n_obs + 1} ... a_{t - n_obs + horizon}, and executes the
+``n_action_steps`` from the current one, a_t ... a_{t + n_action_steps - 1}. That needs
+horizon >= n_obs + n_action_steps - 1; dp_histact's 8 observations therefore lengthen its horizon
+to 12 (``prediction_horizon``: the smallest multiple of 4, as the UNet needs, covering it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import jax.numpy as jnp
+
+from tfdp_jax.data.render import TraceRendering
+from tfdp_jax.diffusion import KINDS
+from tfdp_jax.models import crop_shape
+
+VARIANT_STREAMS = {
+    "dp": ("global", "side", "wrist"),
+    "dp_histact": ("global", "side", "wrist"),
+    "tfdp_trace": ("global", "side", "wrist", "trace"),
+    "tfdp": ("focused_global", "side", "wrist", "trace"),
+}
+"""The image streams each variant encodes (every variant also encodes ee_pos)."""
+
+VARIANTS = tuple(VARIANT_STREAMS)
+POOLS = ("avg", "spatial_softmax")
+DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+RESNET18_WIDTHS = (64, 128, 256, 512)
+RESNET18_BLOCKS = (2, 2, 2, 2)
+_UNET_MULTIPLE = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """Everything that defines a policy; defaults are the paper's (or Diffusion Policy's image
+    configuration where the paper is silent).
+
+    Attributes:
+      variant: 'dp', 'dp_histact', 'tfdp_trace' or 'tfdp'.
+      horizon: predicted actions per denoising (8).
+      n_obs_steps: observations conditioned on (3).
+      n_action_steps: actions executed per prediction (4; the paper's table says 8).
+      histact_obs_steps: dp_histact's observation window (8, "the past 8 observations").
+      image_size: side of the square images; training takes it from the data.
+      crop_fraction: random crop (training) / centre crop (inference) keeping this much of each side.
+      rendering: how the trace image and the trace-focused global image are rendered.
+      sampler: 'ddpm', 'ddim' or 'flow'.
+      num_train_steps: diffusion steps K (100).
+      num_inference_steps: sampling steps; None is the sampler's default (K for ddpm, 10 otherwise).
+      clip_sample: clip x0 to [-1, 1].
+      image_pool: 'avg' (512 features per image) or 'spatial_softmax'.
+      num_keypoints: keypoints of 'spatial_softmax'.
+      trunk_widths, trunk_blocks: the ResNet trunk's stage widths and blocks (ResNet-18 by
+        default; the smoke preset shrinks them).
+      ee_pos_widths: the end-effector MLP's layer widths.
+      down_dims, kernel_size, n_groups, step_embed_dim: the ConditionalUnet1D.
+      dtype: 'float32' or 'bfloat16' computation (parameters stay float32).
+    """
+
+    variant: str = "tfdp"
+    horizon: int = 8
+    n_obs_steps: int = 3
+    n_action_steps: int = 4
+    histact_obs_steps: int = 8
+    image_size: int = 128
+    crop_fraction: float = 0.9
+    rendering: TraceRendering = TraceRendering()
+    sampler: str = "ddpm"
+    num_train_steps: int = 100
+    num_inference_steps: int | None = None
+    clip_sample: bool = True
+    image_pool: str = "avg"
+    num_keypoints: int = 32
+    trunk_widths: tuple[int, ...] = RESNET18_WIDTHS
+    trunk_blocks: tuple[int, ...] = RESNET18_BLOCKS
+    ee_pos_widths: tuple[int, ...] = (64, 64)
+    down_dims: tuple[int, ...] = (512, 1024, 2048)
+    kernel_size: int = 5
+    n_groups: int = 8
+    step_embed_dim: int = 128
+    dtype: str = "float32"
+
+    def __post_init__(self):
+        choices = {"variant": VARIANTS, "sampler": KINDS, "image_pool": POOLS, "dtype": tuple(DTYPES)}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        for name in ("horizon", "n_obs_steps", "n_action_steps", "histact_obs_steps", "image_size"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name} must be a positive int, got {getattr(self, name)!r}")
+        if self.n_obs_steps + self.n_action_steps - 1 > self.horizon:
+            raise ValueError(f"horizon must be >= n_obs_steps + n_action_steps - 1 = "
+                             f"{self.n_obs_steps + self.n_action_steps - 1}, got {self.horizon}")
+        if not 0.0 < self.crop_fraction <= 1.0:
+            raise ValueError(f"crop_fraction must lie in (0, 1], got {self.crop_fraction}")
+        if len(self.trunk_widths) != len(self.trunk_blocks):
+            raise ValueError(f"trunk_blocks must have shape ({len(self.trunk_widths)},) like "
+                             f"trunk_widths, got {len(self.trunk_blocks)} entries")
+
+    @property
+    def streams(self) -> tuple[str, ...]:
+        """The variant's image streams."""
+        return VARIANT_STREAMS[self.variant]
+
+    @property
+    def uses_trace(self) -> bool:
+        """Whether the variant needs the rendered trace views online."""
+        return "trace" in self.streams
+
+    @property
+    def obs_steps(self) -> int:
+        """Observations per prediction: histact_obs_steps for dp_histact, else n_obs_steps."""
+        return self.histact_obs_steps if self.variant == "dp_histact" else self.n_obs_steps
+
+    @property
+    def prediction_horizon(self) -> int:
+        """``horizon``, lengthened to a multiple of 4 covering obs_steps + n_action_steps - 1."""
+        needed = self.obs_steps + self.n_action_steps - 1
+        return max(self.horizon, _UNET_MULTIPLE * math.ceil(needed / _UNET_MULTIPLE))
+
+    @property
+    def crop_size(self) -> tuple[int, int]:
+        """(h, w) of the crops the image encoders see."""
+        return crop_shape(self.image_size, self.image_size, self.crop_fraction)
+
+    @property
+    def jnp_dtype(self):
+        return DTYPES[self.dtype]
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2)
+
+    @classmethod
+    def from_json(cls, text: str) -> "PolicyConfig":
+        fields = json.loads(text)
+        fields["rendering"] = TraceRendering(**fields["rendering"])
+        for name in ("trunk_widths", "trunk_blocks", "ee_pos_widths", "down_dims"):
+            fields[name] = tuple(fields[name])
+        return cls(**fields)
+
+
+PAPER = PolicyConfig()
+"""The paper's configuration (ResNet-18 per stream, UNet (512, 1024, 2048), DDPM 100 steps)."""
+
+SMOKE = PolicyConfig(
+    image_size=32, trunk_widths=(16, 16, 32, 32), trunk_blocks=(1, 1, 1, 1), ee_pos_widths=(16,),
+    down_dims=(16, 32, 64), kernel_size=3, n_groups=4, step_embed_dim=16, num_train_steps=20)
+"""Tiny networks for tests and pipeline checks: every code path, none of the capacity."""
+
+QUICK = PolicyConfig(
+    image_size=64, trunk_widths=(32, 32, 64, 128), trunk_blocks=(1, 1, 1, 1), ee_pos_widths=(32, 32),
+    down_dims=(64, 128, 256), n_groups=8, step_embed_dim=64, num_train_steps=50)
+"""A small policy sized to train in minutes on a CPU (the lead tunes it for the 2-core machine)."""
+
+PRESETS = {"paper": PAPER, "smoke": SMOKE, "quick": QUICK}
