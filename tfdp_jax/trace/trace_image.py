@@ -27,13 +27,18 @@ def _segments(uv: jnp.ndarray, valid: jnp.ndarray):
     return uv, q - uv, time_p, time_q, valid
 
 
-def _closest_on_segment(pixel, p, e):
-    """The parameter s in [0, 1] of the point p + s·e closest to ``pixel`` and its squared distance."""
-    d = pixel - p
-    length2 = jnp.sum(e * e, axis=-1)
-    s = jnp.clip(jnp.sum(d * e, axis=-1) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
-    r = d - s[..., None] * e
-    return s, jnp.sum(r * r, axis=-1)
+def _closest_on_segment(x, y, p, e):
+    """The parameter s in [0, 1] of the point p + s·e closest to pixel (x, y), and its squared distance.
+
+    Written per coordinate (no trailing axis of 2) so that XLA fuses the whole T·H·W evaluation
+    into the reduction that consumes it.
+    """
+    dx, dy = x - p[..., 0], y - p[..., 1]
+    ex, ey = e[..., 0], e[..., 1]
+    length2 = ex * ex + ey * ey
+    s = jnp.clip((dx * ex + dy * ey) / jnp.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    rx, ry = dx - s * ex, dy - s * ey
+    return s, rx * rx + ry * ry
 
 
 def trace_image(uv, valid, height: int, width: int, thickness=1.0,
@@ -54,11 +59,13 @@ def trace_image(uv, valid, height: int, width: int, thickness=1.0,
     (default white, so that channel 0 is the coverage itself), or with ``color_by_time`` the
     linear ramp start_color + τ (end_color - start_color) (default blue -> red), τ in [0, 1]
     the trace time of the nearest point on the polyline (0 at the first valid point, 1 at the
-    last, linear along each segment).
+    last, linear along each segment). To paint the trace onto an image I (as the paper does),
+    blend with the white coverage c = trace_image(...)[..., :1]: I · (1 - c) + c · colour.
 
-    Cost: T·H·W point-segment distances (about 15 flops each), reduced by one fused argmin over
-    the T segments; T = 600 at 128 x 128 is ~10 M distances per image. Memory is O(H·W) when XLA
-    fuses the distance into the reduction, at worst O(T·H·W). Not meant to be differentiated.
+    Cost: T·H·W point-segment distances (about 15 flops each), consumed by one argmin over the
+    T segments that XLA fuses with them, so memory stays O(H·W + T) (0.3 MB of temporaries for
+    T = 600 at 128 x 128 on CPU, ~0.1 s there on a busy 2-core CPU; a GPU does these 10 M
+    distances per image in parallel). Not meant to be differentiated.
 
     Args:
       uv: float[T, 2] trace points (u = column, v = row; pixel centres at integers).
@@ -85,14 +92,13 @@ def trace_image(uv, valid, height: int, width: int, thickness=1.0,
         return jnp.zeros((height, width, 3), jnp.float32)
 
     p, e, time_p, time_q, drawn = _segments(uv, valid)
-    rows, cols = jnp.meshgrid(jnp.arange(height, dtype=jnp.float32),
-                              jnp.arange(width, dtype=jnp.float32), indexing="ij")
-    pixels = jnp.stack([cols, rows], axis=-1)  # [H, W, 2] as (u, v)
+    rows = jnp.arange(height, dtype=jnp.float32)[:, None]  # v of each pixel centre, [H, 1]
+    cols = jnp.arange(width, dtype=jnp.float32)[None, :]  # u, [1, W]
 
-    _, dist2 = _closest_on_segment(pixels[:, :, None, :], p, e)  # [H, W, T]
+    _, dist2 = _closest_on_segment(cols[..., None], rows[..., None], p, e)  # [H, W, T]
     nearest = jnp.argmin(jnp.where(drawn, dist2, jnp.inf), axis=-1)  # [H, W]
 
-    s, nearest_dist2 = _closest_on_segment(pixels, p[nearest], e[nearest])
+    s, nearest_dist2 = _closest_on_segment(cols, rows, p[nearest], e[nearest])
     any_drawn = jnp.any(valid)
     coverage = jnp.where(any_drawn, jnp.clip(thickness / 2 + 1 - jnp.sqrt(nearest_dist2), 0, 1), 0)
     if color_by_time:

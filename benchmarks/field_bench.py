@@ -1,0 +1,165 @@
+"""Benchmark of the trace-focused field: naive broadcast vs separable vs one online step.
+
+For each image size S x S, trace length T and batch B it times, in microseconds per frame:
+  naive       the paper's sum written literally in JAX: T·H·W exponentials, summed over T;
+  separable   ``gaussian_field``: Gyᵀ diag(valid) Gx, T·(H + W) exponentials and a matmul;
+  accumulate  one ``accumulate_field`` step (add one point; what online inference does);
+  numpy       the naive sum in vectorised NumPy float32, one frame at a time (for scale).
+Every JAX function is jitted and vmapped over the batch; the first call (compilation) is a
+warm-up and is excluded; each timing blocks until the result is ready and is the best (minimum)
+of several rounds, the estimate least disturbed by other work on a shared machine (the JSON also
+keeps the median). The speed-ups are naive / separable and the paper's ~1.2 ms / separable.
+Naive configurations whose broadcast holds more than --naive-max-elements values (B·T·H·W,
+4 bytes each if XLA materialises them) are skipped and shown as "skip".
+
+    python benchmarks/field_bench.py [--quick] [--json FILE]
+
+The same command runs on CPU and GPU (JAX picks the default backend).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import functools
+import json
+import os
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tfdp_jax.trace import accumulate_field, gaussian_field
+
+PAPER_FIELD_US = 1200.0  # the paper's reported field rendering time per frame (~1.2 ms)
+SIGMA = 4.0
+
+
+def naive_field(uv, valid, height, width, sigma):
+    """Σ_t valid_t exp(-((u - u_t)² + (v - v_t)²) / (2σ²)) as one [T, H, W] broadcast."""
+    v = jnp.arange(height, dtype=jnp.float32)[None, :, None]
+    u = jnp.arange(width, dtype=jnp.float32)[None, None, :]
+    d2 = (u - uv[:, 0, None, None]) ** 2 + (v - uv[:, 1, None, None]) ** 2
+    return jnp.sum(valid[:, None, None] * jnp.exp(-d2 / (2.0 * sigma**2)), axis=0)
+
+
+def numpy_field(uv, valid, height, width, sigma):
+    """The naive sum in vectorised NumPy float32."""
+    v = np.arange(height, dtype=np.float32)[None, :, None]
+    u = np.arange(width, dtype=np.float32)[None, None, :]
+    d2 = (u - uv[:, 0, None, None]) ** 2 + (v - uv[:, 1, None, None]) ** 2
+    return np.sum(valid[:, None, None] * np.exp(-d2 / np.float32(2.0 * sigma**2)), axis=0)
+
+
+def round_seconds(call, rounds: int, min_round_seconds: float) -> list[float]:
+    """The mean time of one ``call()`` in each of ``rounds`` rounds, after an excluded warm-up."""
+    jax.block_until_ready(call())
+    start = time.perf_counter()
+    jax.block_until_ready(call())
+    once = time.perf_counter() - start
+    calls = max(1, int(min_round_seconds / max(once, 1e-9)))
+    times = []
+    for _ in range(rounds):
+        start = time.perf_counter()
+        for _ in range(calls):
+            out = call()
+        jax.block_until_ready(out)
+        times.append((time.perf_counter() - start) / calls)
+    return times
+
+
+def bench_config(size, points, batch, args, rng):
+    uv = rng.uniform(0, size - 1, size=(batch, points, 2)).astype(np.float32)
+    valid = np.ones((batch, points), bool)
+    uv_d, valid_d = jax.device_put(uv), jax.device_put(valid)
+    row = {"size": size, "points": points, "batch": batch}
+
+    def time_it(name, call, frames=batch):
+        times = round_seconds(call, args.rounds, args.min_round_seconds)
+        row[f"{name}_median_us"] = 1e6 * statistics.median(times) / frames
+        return 1e6 * min(times) / frames
+
+    field = functools.partial(gaussian_field, height=size, width=size, sigma=SIGMA)
+    separable = jax.jit(jax.vmap(field))
+    row["separable_us"] = time_it("separable", lambda: separable(uv_d, valid_d))
+
+    step = jax.jit(jax.vmap(functools.partial(accumulate_field, sigma=SIGMA)))
+    fields = jnp.zeros((batch, size, size), jnp.float32)
+    row["accumulate_us"] = time_it("accumulate", lambda: step(fields, uv_d[:, 0], valid_d[:, 0]))
+
+    if batch * points * size * size <= args.naive_max_elements:
+        naive = jax.jit(jax.vmap(functools.partial(naive_field, height=size, width=size,
+                                                   sigma=SIGMA)))
+        row["naive_us"] = time_it("naive", lambda: naive(uv_d, valid_d))
+        row["speedup_vs_naive"] = row["naive_us"] / row["separable_us"]
+    else:
+        row["naive_us"] = None
+        row["speedup_vs_naive"] = None
+
+    if batch == 1:
+        row["numpy_us"] = time_it("numpy", lambda: numpy_field(uv[0], valid[0], size, size, SIGMA),
+                                  frames=1)
+    else:
+        row["numpy_us"] = None  # per frame it equals the batch-1 figure (one frame at a time)
+    row["speedup_vs_paper"] = PAPER_FIELD_US / row["separable_us"]
+    return row
+
+
+def format_table(rows) -> str:
+    cell = lambda x, fmt: "skip" if x is None else format(x, fmt)
+    lines = ["| size | T | batch | naive µs | separable µs | accumulate µs | numpy µs "
+             "| naive / separable | 1.2 ms / separable |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        numpy_cell = "-" if r["batch"] != 1 else cell(r["numpy_us"], ".1f")
+        lines.append(
+            f"| {r['size']} | {r['points']} | {r['batch']} | {cell(r['naive_us'], '.1f')} "
+            f"| {r['separable_us']:.1f} | {r['accumulate_us']:.2f} | {numpy_cell} "
+            f"| {cell(r['speedup_vs_naive'], '.1f')} | {r['speedup_vs_paper']:.1f} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true",
+                        help="a subset: 128 x 128, T in {100, 300}, batch in {1, 256}")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[96, 128, 224])
+    parser.add_argument("--points", type=int, nargs="+", default=[100, 300, 1000])
+    parser.add_argument("--batches", type=int, nargs="+", default=[1, 256])
+    parser.add_argument("--naive-max-elements", type=float, default=5e8,
+                        help="skip naive runs whose B*T*H*W broadcast exceeds this")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--min-round-seconds", type=float, default=0.1)
+    parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    args = parser.parse_args()
+    if args.quick:
+        args.sizes, args.points, args.batches = [128], [100, 300], [1, 256]
+
+    device = jax.devices()[0]
+    meta = {"date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "backend": jax.default_backend(), "device": device.device_kind,
+            "cpu_count": os.cpu_count(), "load_average_1min": os.getloadavg()[0], "jax": jax.__version__, "sigma": SIGMA,
+            "paper_field_us": PAPER_FIELD_US, "naive_max_elements": args.naive_max_elements,
+            "rounds": args.rounds,
+            "unit": "microseconds per frame; *_us best of rounds, *_median_us median"}
+    print(f"# field_bench {meta['date_utc']} on {meta['backend']} ({meta['device']}, "
+          f"{meta['cpu_count']} CPUs, load {meta['load_average_1min']:.1f}), jax {meta['jax']}, "
+          f"sigma {SIGMA}")
+    rng = np.random.default_rng(0)
+    rows = []
+    for size in args.sizes:
+        for points in args.points:
+            for batch in args.batches:
+                rows.append(bench_config(size, points, batch, args, rng))
+                print(format_table(rows[-1:]).splitlines()[-1], flush=True)
+    print()
+    print(format_table(rows))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"meta": meta, "rows": rows}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
