@@ -2,10 +2,10 @@
 
 Forward process: x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) eps, t in [0, K - 1].
 Reverse step from t to s < t (s = t - 1 when all K steps are used; abar_{-1} = 1), with the
-"fixed small" posterior variance of q(x_s | x_t, x0):
-    x0_hat = clip((x_t - sqrt(1 - abar_t) eps_hat) / sqrt(abar_t), -1, 1)    (clip if clip_sample)
+"fixed small" variance, that of the posterior q(x_s | x_t, x0):
+    x0_hat = (x_t - sqrt(1 - abar_t) eps_hat) / sqrt(abar_t),  clipped to [-1, 1] if clip_sample
     beta   = 1 - abar_t / abar_s,   alpha = 1 - beta
-    mean   = sqrt(abar_s) beta / (1 - abar_t) x0_hat + sqrt(alpha) (1 - abar_s) / (1 - abar_t) x_t
+    mean   = (sqrt(abar_s) beta x0_hat + sqrt(alpha) (1 - abar_s) x_t) / (1 - abar_t)
     var    = (1 - abar_s) / (1 - abar_t) beta
     x_s    = mean + sqrt(var) z,   z ~ N(0, I).
 The last step moves to s = -1, where var = 0 and x_s = x0_hat.
@@ -25,53 +25,53 @@ from tfdp_jax.diffusion.timesteps import inference_timesteps
 
 @struct.dataclass
 class DDPMSampler:
-  """Ancestral DDPM sampler; a pytree (the schedule) with static configuration.
+    """Ancestral DDPM sampler; a pytree (the schedule) with static configuration.
 
-  Attributes:
-    schedule: the noise schedule of K = num_train_steps steps.
-    num_inference_steps: n <= K steps visited, "leading" spacing (all K by default).
-    clip_sample: clip each x0 estimate to [-1, 1].
-  """
+    Attributes:
+      schedule: the noise schedule of K = num_train_steps steps.
+      num_inference_steps: n <= K steps visited, "leading" spacing (make_sampler's default: K).
+      clip_sample: clip each x0 estimate to [-1, 1].
+    """
 
-  schedule: NoiseSchedule
-  num_inference_steps: int = struct.field(pytree_node=False)
-  clip_sample: bool = struct.field(pytree_node=False, default=True)
-  kind: ClassVar[str] = "ddpm"
+    schedule: NoiseSchedule
+    num_inference_steps: int = struct.field(pytree_node=False)
+    clip_sample: bool = struct.field(pytree_node=False, default=True)
+    kind: ClassVar[str] = "ddpm"
 
-  @property
-  def num_train_steps(self) -> int:
-    return self.schedule.num_steps
+    @property
+    def num_train_steps(self) -> int:
+        return self.schedule.num_steps
 
-  def loss_per_example(self, denoise_fn: DenoiseFn, rng: jax.Array, x0: jax.Array) -> jax.Array:
-    """Epsilon-prediction error of each example, (B, ...) -> (B,); see `forward_process`."""
-    return epsilon_loss_per_example(self.schedule, denoise_fn, rng, x0)
+    def loss_per_example(self, denoise_fn: DenoiseFn, rng: jax.Array, x0: jax.Array) -> jax.Array:
+        """Epsilon-prediction error of each example, (B, ...) -> (B,); see `forward_process`."""
+        return epsilon_loss_per_example(self.schedule, denoise_fn, rng, x0)
 
-  def loss(self, denoise_fn: DenoiseFn, rng: jax.Array, x0: jax.Array) -> jax.Array:
-    """Mean squared error of the epsilon prediction over the batch: a scalar."""
-    return jnp.mean(self.loss_per_example(denoise_fn, rng, x0))
+    def loss(self, denoise_fn: DenoiseFn, rng: jax.Array, x0: jax.Array) -> jax.Array:
+        """Mean squared error of the epsilon prediction over the batch: a scalar."""
+        return jnp.mean(self.loss_per_example(denoise_fn, rng, x0))
 
-  def sample(self, denoise_fn: DenoiseFn, rng: jax.Array, shape) -> jax.Array:
-    """Draws x0 of `shape` (B, ...) from x_T ~ N(0, I) by n ancestral steps in one `lax.scan`."""
-    shape = check_sample_shape(shape)
-    t_seq, t_prev_seq = inference_timesteps(self.num_train_steps, self.num_inference_steps)
-    # Index -1 (the step after the last) reads abar = 1, the clean data.
-    abar = jnp.append(self.schedule.alphas_cumprod, 1.0)
-    init_key, steps_key = jax.random.split(rng)
+    def sample(self, denoise_fn: DenoiseFn, rng: jax.Array, shape) -> jax.Array:
+        """Draws x0 of `shape` (B, ...) from x_T ~ N(0, I) in n ancestral steps (one scan)."""
+        shape = check_sample_shape(shape)
+        t_seq, t_prev_seq = inference_timesteps(self.num_train_steps, self.num_inference_steps)
+        # Index -1 (the step after the last) reads abar = 1, the clean data.
+        abar = jnp.append(self.schedule.alphas_cumprod, 1.0)
+        init_key, steps_key = jax.random.split(rng)
 
-    def step(x_t, inputs):
-      t, t_prev, key = inputs
-      abar_t, abar_s = abar[t], abar[t_prev]
-      eps = denoise_fn(x_t, jnp.full((shape[0],), t, jnp.int32))
-      x0 = predict_x0(x_t, eps, abar_t)
-      if self.clip_sample:
-        x0 = jnp.clip(x0, -1.0, 1.0)
-      beta = 1.0 - abar_t / abar_s
-      mean = (jnp.sqrt(abar_s) * beta * x0 + jnp.sqrt(1.0 - beta) * (1.0 - abar_s) * x_t) / (1.0 - abar_t)
-      std = jnp.sqrt(jnp.maximum((1.0 - abar_s) / (1.0 - abar_t) * beta, 0.0))
-      return mean + std * jax.random.normal(key, shape), None
+        def step(x_t, inputs):
+            t, t_prev, key = inputs
+            abar_t, abar_s = abar[t], abar[t_prev]
+            eps = denoise_fn(x_t, jnp.full((shape[0],), t, jnp.int32))
+            x0 = predict_x0(x_t, eps, abar_t)
+            if self.clip_sample:
+                x0 = jnp.clip(x0, -1.0, 1.0)
+            beta = 1.0 - abar_t / abar_s
+            mean = jnp.sqrt(abar_s) * beta * x0 + jnp.sqrt(1.0 - beta) * (1.0 - abar_s) * x_t
+            mean = mean / (1.0 - abar_t)
+            std = jnp.sqrt(jnp.maximum((1.0 - abar_s) / (1.0 - abar_t) * beta, 0.0))
+            return mean + std * jax.random.normal(key, shape), None
 
-    x_init = jax.random.normal(init_key, shape)
-    step_keys = jax.random.split(steps_key, len(t_seq))
-    x0, _ = jax.lax.scan(step, x_init, (t_seq, t_prev_seq, step_keys))
-    return x0
-
+        x_init = jax.random.normal(init_key, shape)
+        step_keys = jax.random.split(steps_key, len(t_seq))
+        x0, _ = jax.lax.scan(step, x_init, (t_seq, t_prev_seq, step_keys))
+        return x0
