@@ -38,7 +38,6 @@ VARIANTS = tuple(VARIANT_STREAMS)
 POOLS = ("avg", "spatial_softmax")
 DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 RESNET18_WIDTHS = (64, 128, 256, 512)
-RESNET18_BLOCKS = (2, 2, 2, 2)
 _UNET_MULTIPLE = 4
 
 
@@ -62,8 +61,8 @@ class PolicyConfig:
       clip_sample: clip x0 to [-1, 1].
       image_pool: 'avg' (512 features per image) or 'spatial_softmax'.
       num_keypoints: keypoints of 'spatial_softmax'.
-      trunk_widths, trunk_blocks: the ResNet trunk's stage widths and blocks (ResNet-18 by
-        default; the smoke preset shrinks them).
+      trunk_widths: the ResNet trunk's stem and stage widths (ResNet-18's by default; the smoke
+        and quick presets shrink them; multiples of 16 for GroupNorm's 16-channel groups).
       ee_pos_widths: the end-effector MLP's layer widths.
       down_dims, kernel_size, n_groups, step_embed_dim: the ConditionalUnet1D.
       dtype: 'float32' or 'bfloat16' computation (parameters stay float32).
@@ -84,7 +83,6 @@ class PolicyConfig:
     image_pool: str = "avg"
     num_keypoints: int = 32
     trunk_widths: tuple[int, ...] = RESNET18_WIDTHS
-    trunk_blocks: tuple[int, ...] = RESNET18_BLOCKS
     ee_pos_widths: tuple[int, ...] = (64, 64)
     down_dims: tuple[int, ...] = (512, 1024, 2048)
     kernel_size: int = 5
@@ -105,9 +103,8 @@ class PolicyConfig:
                              f"{self.n_obs_steps + self.n_action_steps - 1}, got {self.horizon}")
         if not 0.0 < self.crop_fraction <= 1.0:
             raise ValueError(f"crop_fraction must lie in (0, 1], got {self.crop_fraction}")
-        if len(self.trunk_widths) != len(self.trunk_blocks):
-            raise ValueError(f"trunk_blocks must have shape ({len(self.trunk_widths)},) like "
-                             f"trunk_widths, got {len(self.trunk_blocks)} entries")
+        if len(self.trunk_widths) != 4 or any(w % 16 for w in self.trunk_widths):
+            raise ValueError(f"trunk_widths must be 4 multiples of 16, got {self.trunk_widths}")
 
     @property
     def streams(self) -> tuple[str, ...]:
@@ -146,7 +143,7 @@ class PolicyConfig:
     def from_json(cls, text: str) -> "PolicyConfig":
         fields = json.loads(text)
         fields["rendering"] = TraceRendering(**fields["rendering"])
-        for name in ("trunk_widths", "trunk_blocks", "ee_pos_widths", "down_dims"):
+        for name in ("trunk_widths", "ee_pos_widths", "down_dims"):
             fields[name] = tuple(fields[name])
         return cls(**fields)
 
@@ -155,12 +152,12 @@ PAPER = PolicyConfig()
 """The paper's configuration (ResNet-18 per stream, UNet (512, 1024, 2048), DDPM 100 steps)."""
 
 SMOKE = PolicyConfig(
-    image_size=32, trunk_widths=(16, 16, 32, 32), trunk_blocks=(1, 1, 1, 1), ee_pos_widths=(16,),
+    image_size=32, trunk_widths=(16, 16, 32, 32), ee_pos_widths=(16,),
     down_dims=(16, 32, 64), kernel_size=3, n_groups=4, step_embed_dim=16, num_train_steps=20)
 """Tiny networks for tests and pipeline checks: every code path, none of the capacity."""
 
 QUICK = PolicyConfig(
-    image_size=64, trunk_widths=(32, 32, 64, 128), trunk_blocks=(1, 1, 1, 1), ee_pos_widths=(32, 32),
+    image_size=64, trunk_widths=(32, 32, 64, 128), ee_pos_widths=(32, 32),
     down_dims=(64, 128, 256), n_groups=8, step_embed_dim=64, num_train_steps=50)
 """A small policy sized to train in minutes on a CPU (the lead tunes it for the 2-core machine)."""
 

@@ -5,7 +5,7 @@ For observations o_{t-n+1..t} of the variant's image streams S and end-effector 
     c = concat_{k = t-n+1..t} [ enc_s(I_k^s) for s in S ] ++ [ mlp(p_k) ]        (B, n · (|S| F + P))
     ε̂ = unet(x_t, t, c)                                                           (B, horizon, A)
 
-with one ResNet trunk + pooling per stream (weights not shared between streams, shared across the
+with one ImageEncoder (ResNet-GN trunk + pooling) per stream (weights not shared between streams, shared across the
 n observation steps), F = 512 for average pooling of ResNet-18, P the MLP's last width.
 The condition is computed once per observation and reused for every denoising step
 (``encode`` then ``denoise``).
@@ -17,31 +17,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from tfdp_jax.models import MLP, ConditionalUnet1D, ResNet18, SpatialSoftmax, global_average_pool
+from tfdp_jax.models import MLP, ConditionalUnet1D, ImageEncoder
 from tfdp_jax.policy.config import PolicyConfig
-
-
-class StreamEncoder(nn.Module):
-    """(B, n, h, w, 3) floats in [0, 1] -> (B, n, F): the ResNet-GN trunk and its pooling.
-
-    It is the models package's ``ImageEncoder`` with the trunk's widths exposed (so that the
-    smoke preset can shrink them).
-    """
-
-    config: PolicyConfig
-
-    @nn.compact
-    def __call__(self, images: jax.Array) -> jax.Array:
-        cfg = self.config
-        leading = images.shape[:-3]
-        maps = ResNet18(dtype=cfg.jnp_dtype, stage_widths=cfg.trunk_widths,
-                        blocks_per_stage=cfg.trunk_blocks, name="trunk")(
-            images.reshape((-1,) + images.shape[-3:]))
-        if cfg.image_pool == "avg":
-            features = global_average_pool(maps)
-        else:
-            features = SpatialSoftmax(cfg.num_keypoints, dtype=cfg.jnp_dtype, name="pool")(maps)
-        return features.reshape(leading + features.shape[-1:])
 
 
 class ObservationEncoder(nn.Module):
@@ -51,10 +28,12 @@ class ObservationEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, obs: dict[str, jax.Array]) -> jax.Array:
-        features = [StreamEncoder(self.config, name=f"{stream}_encoder")(obs[stream])
-                    for stream in self.config.streams]
-        features.append(MLP(self.config.ee_pos_widths, self.config.jnp_dtype, name="ee_pos_mlp")(
-            obs["ee_pos"]))
+        cfg = self.config
+        features = [ImageEncoder(pool=cfg.image_pool, num_keypoints=cfg.num_keypoints,
+                                 dtype=cfg.jnp_dtype, stage_widths=cfg.trunk_widths,
+                                 name=f"{stream}_encoder")(obs[stream])
+                    for stream in cfg.streams]
+        features.append(MLP(cfg.ee_pos_widths, cfg.jnp_dtype, name="ee_pos_mlp")(obs["ee_pos"]))
         features = jnp.concatenate(features, axis=-1)
         return features.reshape(features.shape[0], -1)
 

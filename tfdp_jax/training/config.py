@@ -1,0 +1,57 @@
+"""The optimisation's configuration: the paper's AdamW, Diffusion Policy's warm-up and EMA."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Defaults are the paper's (optimiser, batch) and Diffusion Policy's (schedule, EMA).
+
+    Attributes:
+      learning_rate, adam_b1, adam_b2, adam_eps, weight_decay: AdamW (1e-4, 0.95, 0.999, 1e-8, 1e-6).
+      warmup_steps: linear warm-up from 0, then cosine decay to 0 at ``num_steps`` (500).
+      batch_size: the GLOBAL batch, split evenly over the devices (32).
+      num_steps: optimiser steps of the whole run; 40,000 is about the paper's 150 epochs of
+        30 demonstrations of ~300 frames at batch 32.
+      ema_power, ema_max_decay, ema_inv_gamma, ema_min_decay, ema_update_after_step: the EMA's
+        warm-up (``ema.py``).
+      checkpoint_every: steps between checkpoints (and one at the end).
+      keep_checkpoints: how many of the latest checkpoints to keep.
+      log_every: steps between metric reports (the only host synchronisation of the loop).
+      seed: the run's seed; every batch, crop and noise draw derives from it.
+    """
+
+    learning_rate: float = 1e-4
+    adam_b1: float = 0.95
+    adam_b2: float = 0.999
+    adam_eps: float = 1e-8
+    weight_decay: float = 1e-6
+    warmup_steps: int = 500
+    batch_size: int = 32
+    num_steps: int = 40_000
+    ema_power: float = 0.75
+    ema_max_decay: float = 0.9999
+    ema_inv_gamma: float = 1.0
+    ema_min_decay: float = 0.0
+    ema_update_after_step: int = 0
+    checkpoint_every: int = 1000
+    keep_checkpoints: int = 3
+    log_every: int = 100
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("batch_size", "num_steps", "checkpoint_every", "keep_checkpoints", "log_every"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name} must be a positive int, got {getattr(self, name)!r}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2)
+
+    @classmethod
+    def from_json(cls, text: str) -> "TrainConfig":
+        return cls(**json.loads(text))

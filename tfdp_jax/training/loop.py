@@ -1,0 +1,113 @@
+"""The training loop: replicate, step, report every ``log_every`` steps, checkpoint, resume.
+
+The loop never synchronises with the device between reports: each step's metrics stay on the
+device until the next report (or checkpoint) fetches them all at once. Every fetched loss is
+checked; a non-finite one stops the run with its step number BEFORE the state that produced it
+can be checkpointed, so the last checkpoint on disk is always a good one.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+
+import jax
+import numpy as np
+
+from tfdp_jax.data import Dataset
+from tfdp_jax.policy import Policy, PolicyConfig
+from tfdp_jax.training.checkpoint import checkpoint_manager, restore_state, save_state, write_run_files
+from tfdp_jax.training.config import TrainConfig
+from tfdp_jax.training.state import TrainState, create_train_state
+from tfdp_jax.training.step import make_train_step, replicate
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss became NaN or infinite; ``step`` is the first update that produced it."""
+
+    def __init__(self, step: int, loss: float, last_checkpoint: int | None):
+        self.step, self.loss, self.last_checkpoint = step, loss, last_checkpoint
+        super().__init__(f"loss is {loss} at step {step}; the last good checkpoint is step "
+                         f"{last_checkpoint}")
+
+
+def _unreplicate(tree):
+    return jax.tree.map(lambda x: x[0], tree)
+
+
+def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
+          config: TrainConfig = TrainConfig(), devices: Sequence[jax.Device] | None = None,
+          resume: bool = False, progress: Callable[[dict], None] | None = None):
+    """Trains a policy on ``dataset`` for ``config.num_steps`` updates, checkpointing in ``out_dir``.
+
+    Args:
+      policy_config: the policy (its image size is taken from the data).
+      dataset: the device-resident training data.
+      out_dir: the run folder (``checkpoint.py``).
+      config: optimisation, batch (global), steps, checkpoint and log intervals, seed.
+      devices: the devices to split the batch over (default: all local devices).
+      resume: continue from the latest checkpoint in ``out_dir`` if there is one.
+      progress: called after every report with {'step', 'loss' (mean since the last report),
+        'grad_norm', 'learning_rate', 'ema_decay', 'steps_per_s', 'samples_per_s',
+        'elapsed_s', 'checkpoint' (the step saved, or None)}.
+
+    Returns:
+      (policy, state, history): the Policy, the final unreplicated TrainState, and
+      {'step': int[n], 'loss': float[n]} for every update this call made.
+
+    Raises:
+      NonFiniteLossError: on a NaN or infinite loss.
+    """
+    devices = list(jax.local_devices() if devices is None else devices)
+    policy = Policy.for_dataset(policy_config, dataset)
+    train_step = make_train_step(policy, config, devices)
+    manager = checkpoint_manager(out_dir, config)
+    write_run_files(out_dir, policy, config)
+    state = create_train_state(policy, config)
+    if resume and manager.latest_step() is not None:
+        state = restore_state(manager, state)
+    first_step = int(state.step)
+
+    replicated = replicate(state, devices)
+    data = replicate(dataset, devices)
+    history = {"step": [], "loss": []}
+    pending, started, last_report = [], time.perf_counter(), time.perf_counter()
+
+    def report(done: int, save: bool) -> None:
+        nonlocal pending, last_report
+        block = jax.device_get(pending)
+        losses = np.array([m["loss"][0] for m in block])
+        for offset, loss in enumerate(losses):
+            if not np.isfinite(loss):
+                raise NonFiniteLossError(done - len(losses) + offset + 1, float(loss),
+                                         manager.latest_step())
+        history["step"].extend(range(done - len(losses) + 1, done + 1))
+        history["loss"].extend(losses.tolist())
+        saved = None
+        if save:
+            save_state(manager, _unreplicate(replicated))
+            saved = done
+        now = time.perf_counter()
+        rate = len(losses) / max(now - last_report, 1e-9)
+        if progress is not None:
+            last = block[-1]
+            progress({"step": done, "loss": float(losses.mean()),
+                      "grad_norm": float(last["grad_norm"][0]),
+                      "learning_rate": float(last["learning_rate"][0]),
+                      "ema_decay": float(last["ema_decay"][0]), "steps_per_s": rate,
+                      "samples_per_s": rate * config.batch_size, "elapsed_s": now - started,
+                      "checkpoint": saved})
+        pending, last_report = [], now
+
+    try:
+        for done in range(first_step + 1, config.num_steps + 1):
+            replicated, metrics = train_step(replicated, data)
+            pending.append(metrics)
+            save = done % config.checkpoint_every == 0 or done == config.num_steps
+            if save or done % config.log_every == 0:
+                report(done, save)
+    except KeyboardInterrupt:  # save what is finished, then stop as asked
+        if pending:
+            report(first_step + len(history["step"]) + len(pending), save=True)
+        raise
+    return policy, _unreplicate(replicated), {k: np.asarray(v) for k, v in history.items()}
