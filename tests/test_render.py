@@ -5,6 +5,8 @@ the analytic plane and sphere, so depth, geom ids, normals (through the shading)
 with ``trace.project`` are checked against geometry, not against the renderer's own output.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -26,7 +28,11 @@ SCENE = """
     </body>
     <geom name="box" type="box" size="0.08 0.08 0.06" pos="0.3 0 0.06" material="red" group="2"/>
     <geom name="capsule" type="capsule" size="0.05 0.12" pos="0 0.25 0.05" euler="0 90 0"
-          material="red" rgba="0.1 0.1 0.9 1" group="2"/>
+          material="red" rgba="0.1 0.1 0.9 1" group="4"/>
+    <geom name="ellipsoid" type="ellipsoid" size="0.08 0.05 0.06" pos="0.3 0.3 0.06"
+          euler="0 0 30" rgba="0.8 0.5 0.1 1" group="2"/>
+    <geom name="cylinder" type="cylinder" size="0.06 0.05" pos="-0.3 0.3 0.05"
+          rgba="0.5 0.1 0.8 1" group="3"/>
     <body name="blocker" pos="0 -0.93 0.7">
       <geom name="blocker" type="box" size="0.05 0.05 0.05" rgba="1 1 0 1" group="2"/>
     </body>
@@ -52,7 +58,7 @@ def scene():
         mujoco.mj_forward(m, d)
         datas.append(mjx.put_data(m, d))
     ids = {name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
-           for name in ("floor", "sphere", "box", "capsule", "blocker")}
+           for name in ("floor", "sphere", "box", "capsule", "ellipsoid", "cylinder", "blocker")}
     blocker_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "blocker")
     camera = Camera.look_at(EYE, TARGET, UP, 60.0, SIZE, SIZE)
     return dict(m=m, mx=mjx.put_model(m), data=datas[0], datas=datas, ids=ids,
@@ -122,6 +128,44 @@ def analytic_floor_and_sphere(camera, sphere_centre=SPHERE_CENTRE):
     return which, points, depth, safe
 
 
+def sphere_trace(sdf, camera, iterations=400):
+    """Independent reference by marching each unit-speed pixel ray along a signed distance.
+
+    Returns: hit (H, W) bool, hit points (H, W, 3), camera-frame depth (H, W), and a mask of
+    pixels that are safe to compare (a clean hit, or a ray never within 2 mm of the surface).
+    """
+    origin, directions, R, t = numpy_rays(camera)
+    unit = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+    s = np.zeros(unit.shape[:2])
+    closest = np.full(unit.shape[:2], np.inf)
+    for _ in range(iterations):
+        distance = sdf(origin + s[..., None] * unit)
+        closest = np.minimum(closest, distance)
+        s = np.minimum(s + distance, 5.0)
+    points = origin + s[..., None] * unit
+    hit = np.abs(sdf(points)) < 1e-7
+    return hit, points, (points @ R.T + t)[..., 2], hit | (closest > 2e-3)
+
+
+def capsule_sdf(p, a=np.array([-0.12, 0.25, 0.05]), b=np.array([0.12, 0.25, 0.05]), r=0.05):
+    """Distance to the segment ab minus the radius."""
+    h = np.clip(((p - a) @ (b - a)) / ((b - a) @ (b - a)), 0.0, 1.0)
+    return np.linalg.norm(p - a - h[..., None] * (b - a), axis=-1) - r
+
+
+def cylinder_sdf(p, centre=np.array([-0.3, 0.3, 0.05]), r=0.06, h=0.05):
+    """The exact distance to a z-axis cylinder: outside part plus inside part of (rho - r, |z| - h)."""
+    q = p - centre
+    e = np.stack([np.hypot(q[..., 0], q[..., 1]) - r, np.abs(q[..., 2]) - h], axis=-1)
+    return np.linalg.norm(np.maximum(e, 0.0), axis=-1) + np.minimum(e.max(axis=-1), 0.0)
+
+
+def sdf_normal(sdf, points, eps=1e-5):
+    """Unit gradient of the distance by central differences."""
+    grad = np.stack([sdf(points + eps * e) - sdf(points - eps * e) for e in np.eye(3)], axis=-1)
+    return grad / np.linalg.norm(grad, axis=-1, keepdims=True)
+
+
 def to_uint8(colour):
     return np.round(np.clip(colour, 0.0, 1.0) * 255.0)
 
@@ -145,6 +189,8 @@ def test_projected_points_land_on_their_geoms(scene, rendered):
     points = {"sphere": SPHERE_CENTRE + SPHERE_RADIUS * towards_eye,
               "box": np.array([0.3, 0.0, 0.12]),
               "capsule": np.array([0.0, 0.25, 0.1]),
+              "ellipsoid": np.array([0.3, 0.3, 0.12]),
+              "cylinder": np.array([-0.3, 0.3, 0.1]),
               "blocker": np.array([0.0, -0.93, 0.7])}
     for name, point in points.items():
         uv, point_depth, valid = (np.asarray(x) for x in project(camera, point))
@@ -155,6 +201,14 @@ def test_projected_points_land_on_their_geoms(scene, rendered):
     uv, point_depth, _ = project(camera, points["sphere"])
     u, v = np.round(np.asarray(uv)).astype(int)
     np.testing.assert_allclose(depth[v, u], point_depth, atol=2e-3)
+    # The cylinder's top disc (z = 0.1, r = 0.06) against the pixel ray's analytic crossing.
+    uv, _, _ = project(camera, points["cylinder"])
+    u, v = np.round(np.asarray(uv)).astype(int)
+    origin, directions, R, t = numpy_rays(camera)
+    d = directions[v, u]
+    hit = origin + (0.1 - origin[2]) / d[2] * d
+    assert np.hypot(*(hit[:2] - points["cylinder"][:2])) < 0.05
+    np.testing.assert_allclose(depth[v, u], (R @ hit + t)[2], rtol=1e-5)
 
 
 def test_floor_points_project_to_the_pixel_that_draws_them(scene, rendered):
@@ -185,6 +239,32 @@ def test_lambert_shading_of_floor_and_sphere(scene, rendered):
     expected = to_uint8(np.array([0.1, 0.8, 0.1]) * shade[:, None])
     assert sphere.sum() > 20 and np.ptp(expected[:, 1]) > 50  # both lit and shaded sides in view
     np.testing.assert_allclose(rgb[sphere], expected, atol=1)
+
+
+@pytest.mark.parametrize("name, sdf, group, eye, target, rgb", [
+    ("capsule", capsule_sdf, 4, (0.3, 0.02, 0.3), (0.05, 0.25, 0.05), (0.1, 0.1, 0.9)),
+    ("cylinder", cylinder_sdf, 3, (-0.15, 0.05, 0.3), (-0.3, 0.3, 0.05), (0.5, 0.1, 0.8)),
+])
+def test_capsule_and_cylinder_match_sphere_tracing(scene, name, sdf, group, eye, target, rgb):
+    """Silhouette, depth and Lambert shading (normal from the SDF's gradient) of a close-up."""
+    camera = Camera.look_at(np.array(eye), np.array(target), UP, 60.0, SIZE, SIZE)
+    options = dataclasses.replace(LAMBERT, geomgroup=tuple(int(g == group) for g in range(6)))
+    out = jax.jit(render, static_argnames="options")(scene["mx"], scene["data"], camera,
+                                                      options=options)
+    colour, depth, geom_id = (np.asarray(x) for x in out)
+    hit, points, expected_depth, safe = sphere_trace(sdf, camera)
+    assert hit[safe].sum() > 150 and (~hit[safe]).sum() > 100
+    np.testing.assert_array_equal(geom_id[safe] == scene["ids"][name], hit[safe])
+    np.testing.assert_allclose(depth[hit], expected_depth[hit], rtol=1e-4)
+
+    normals = sdf_normal(sdf, points[hit])
+    toward_camera = numpy_rays(camera)[0] - points[hit]
+    normals *= np.sign(np.sum(normals * toward_camera, axis=-1, keepdims=True))
+    to_light = -np.array(options.light_dir) / np.linalg.norm(options.light_dir)
+    shade = options.ambient + options.diffuse * np.maximum(normals @ to_light, 0.0)
+    expected = to_uint8(np.array(rgb) * shade[:, None])
+    off_by = np.abs(colour[hit].astype(int) - expected).max(axis=-1)
+    assert np.mean(off_by <= 1) > 0.98  # the cylinder's rims have no unique normal
 
 
 def test_colours_follow_mujocos_material_rule(scene, rendered):
@@ -251,13 +331,42 @@ def test_degenerate_views_stay_finite(scene, batched):
     assert rgb.dtype == np.uint8 and np.all(rgb[1] == to_uint8(np.array(RenderOptions().background)))
 
 
+def test_agrees_with_mjx_ray(scene, rendered):
+    """MuJoCo's own ray caster (which skips cylinders: hidden here) finds the same hits."""
+    groups = (1, 1, 1, 0, 1, 1)
+    _, depth, geom_id = rendered(RenderOptions(geomgroup=groups))
+    origin, directions, _, _ = numpy_rays(scene["camera"])
+    cast = jax.jit(jax.vmap(lambda vec: mjx.ray(scene["mx"], scene["data"],
+                                                 jnp.asarray(origin, jnp.float32), vec, groups)))
+    dist, ids = (np.asarray(x) for x in cast(jnp.asarray(directions.reshape(-1, 3), jnp.float32)))
+    ids, dist = ids.reshape(SIZE, SIZE), dist.reshape(SIZE, SIZE)
+    assert set(scene["ids"].values()) - {scene["ids"]["cylinder"]} <= set(np.unique(ids))
+    assert np.mean(ids == geom_id) > 0.995  # float32 ties at silhouettes may differ
+    same = (ids == geom_id) & (ids >= 0)
+    np.testing.assert_allclose(depth[same], dist[same], rtol=1e-4)
+
+
+def test_model_without_material_renders_geom_colours(scene):
+    plain = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><geom type="sphere" size="0.3" rgba="0 1 0 1"/></worldbody></mujoco>')
+    d = mujoco.MjData(plain)
+    mujoco.mj_forward(plain, d)
+    camera = Camera.look_at(np.array([0.0, -2.0, 0.0]), np.zeros(3), UP, 40.0, 8, 8)
+    options = RenderOptions(ambient=1.0, diffuse=0.0)
+    rgb, _, geom_id = jax.jit(render, static_argnames="options")(
+        mjx.put_model(plain), mjx.put_data(plain, d), camera, options=options)
+    assert np.all(np.asarray(geom_id)[3:5, 3:5] == 0)
+    np.testing.assert_array_equal(np.asarray(rgb)[4, 4], [0, 255, 0])
+
+
 def test_bad_arguments_raise(scene):
-    no_material = mujoco.MjModel.from_xml_string(
-        '<mujoco><worldbody><geom type="sphere" size="0.1"/></worldbody></mujoco>')
-    d = mujoco.MjData(no_material)
-    mujoco.mj_forward(no_material, d)
-    with pytest.raises(ValueError, match="material"):
-        render(mjx.put_model(no_material), mjx.put_data(no_material, d), scene["camera"])
+    mesh = mujoco.MjModel.from_xml_string(
+        '<mujoco><asset><mesh name="tetra" vertex="0 0 0 1 0 0 0 1 0 0 0 1"/></asset>'
+        '<worldbody><geom type="mesh" mesh="tetra"/></worldbody></mujoco>')
+    d = mujoco.MjData(mesh)
+    mujoco.mj_forward(mesh, d)
+    with pytest.raises(ValueError, match="mesh"):
+        render(mjx.put_model(mesh), mjx.put_data(mesh, d), scene["camera"])
     bad_camera = Camera(K=jnp.eye(2), T_cw=jnp.eye(4), height=8, width=8)
     with pytest.raises(ValueError, match="camera.K"):
         render(scene["mx"], scene["data"], bad_camera)

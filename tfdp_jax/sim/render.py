@@ -1,4 +1,4 @@
-"""A pure-JAX ray-cast renderer on ``mujoco.mjx.ray``: RGB (Lambert shading), depth and geom ids.
+"""A pure-JAX ray-cast renderer of MJX scenes: RGB (Lambert shading), depth and geom ids.
 
 One ray per pixel. For a camera with intrinsics K and world -> camera pose T_cw = [[R, t], [0, 1]]
 (OpenCV axes: x right, y down, z forward), pixel (u, v) = (column, row), centres at integers, casts
@@ -6,25 +6,32 @@ One ray per pixel. For a camera with intrinsics K and world -> camera pose T_cw 
     o = -Rᵀ t  (the camera centre),      d(u, v) = Rᵀ K⁻¹ [u, v, 1]ᵀ.
 
 The camera-frame z of d is exactly 1, so the hit o + s d has optical-axis depth z = s: the ray
-parameter that ``mjx.ray`` returns *is* the depth, and ``tfdp_jax.trace.project`` of the hit point
-gives back (u, v). The image is then
+parameter *is* the depth, and ``tfdp_jax.trace.project`` of the hit point gives back (u, v).
+The image is then
 
     rgb      = albedo(geom) * (ambient + diffuse * max(0, n . l)),   l = -light_dir / |light_dir|,
     depth    = s                  (max_depth where nothing is hit within max_depth),
-    geom_id  = the hit geom       (-1 where nothing is hit),
+    geom_id  = the nearest hit geom (-1 where nothing is hit),
 
 with n the geom's outward surface normal at the hit, turned to face the camera (two-sided
-lighting, so a camera inside a geom still sees lit walls). ``mjx.ray`` returns no normal; we
-compute it analytically from the hit point in the geom's frame (exact, one gather per pixel, and
-free of the silhouette artefacts of depth finite differences). Meshes have no analytic normal
-here: they are lit as if they faced the camera (n = -d / |d|).
+lighting: a camera inside a geom sees lit walls). Normals are analytic, from the hit point in the
+geom's frame: exact, one gather per pixel, and free of the silhouette artefacts of depth finite
+differences.
 
-What ``mjx.ray`` sees is what this renderer draws: planes, spheres, capsules, ellipsoids, boxes
-and meshes; cylinders and height fields are invisible, as are geoms whose colour has alpha 0.
+Why not ``vmap(mjx.ray)`` over pixels: it intersects each ray with every geom through gathers and
+a concatenated argmin, which XLA cannot fuse; on a 30-geom scene it was 2-5x slower on CPU than
+the caster here (``benchmarks/render_bench.py`` measures both). Here every geom is intersected
+with all pixels by closed-form, purely elementwise arithmetic (one Python-unrolled pass per geom,
+a running nearest hit), which XLA fuses into one loop over pixels on CPU and one kernel on GPU.
+The semantics follow ``mjx.ray`` (planes are hit from their front side only and clipped to their
+size when it is positive; a ray starting inside a solid hits its wall from inside), and cylinders
+are drawn too. Meshes and height fields are not supported: hide them with ``geomgroup`` or
+``bodyexclude``.
+
 The albedo follows MuJoCo's rule: the material's rgba when the geom has a material and its own
-rgba is MuJoCo's default (0.5, 0.5, 0.5, 1), else the geom's rgba (textures are ignored). The
-colours are read from the model's arrays, so a model vmapped over randomised ``geom_rgba`` /
-``mat_rgba`` renders each env in its own colours.
+rgba is MuJoCo's default (0.5, 0.5, 0.5, 1), else the geom's rgba (textures are ignored); a geom
+whose resulting alpha is 0 is invisible. Colours and sizes are read from the model's arrays, so
+a model vmapped over randomised ``geom_rgba`` / ``mat_rgba`` renders each env in its own colours.
 """
 
 from __future__ import annotations
@@ -42,6 +49,9 @@ from tfdp_jax.trace import Camera
 _DEFAULT_GEOM_RGBA = (0.5, 0.5, 0.5, 1.0)
 """MuJoCo's default geom rgba; a geom with a material and this rgba takes the material's."""
 
+_TINY = 1e-12
+"""Smallest |component| a divisor may have; keeps axis-parallel rays free of 0/0."""
+
 
 @dataclasses.dataclass(frozen=True)
 class RenderOptions:
@@ -53,7 +63,7 @@ class RenderOptions:
       diffuse: Lambert term of the shading, in [0, 1].
       background: rgb in [0, 1] where no geom is hit.
       max_depth: the rays' length (metres); depth where nothing is hit within it.
-      geomgroup: ``mjx.ray``'s group mask: one 0/1 per geom group (``mujoco.mjNGROUP`` of them);
+      geomgroup: one 0/1 per geom group (``mujoco.mjNGROUP`` of them), as ``mjx.ray``'s mask:
         geoms of a group marked 0 are hidden. Empty: every group is drawn.
       bodyexclude: ids of bodies whose geoms are hidden (e.g. the hand, for the wrist camera).
     """
@@ -100,17 +110,163 @@ def camera_rays(camera: Camera) -> tuple[jnp.ndarray, jnp.ndarray]:
     return origin, directions
 
 
-def geom_albedo(model: mjx.Model) -> jnp.ndarray:
-    """Each geom's rgb by MuJoCo's rule (material rgba unless the geom's rgba is non-default).
+# --- Ray-primitive intersections in the geom's frame ------------------------------------------
+# Each takes the geom's size (3,), the local origin o = (ox, oy, oz) (scalars) and the local
+# directions d = (dx, dy, dz) (arrays over pixels), and returns the smallest ray parameter s >= 0
+# of a hit, +inf for none. Everything is elementwise so that XLA fuses it.
+
+
+def _safe(d):
+    """d with |d| >= _TINY, sign kept (0 counts as positive)."""
+    return jnp.where(d >= 0, jnp.maximum(d, _TINY), jnp.minimum(d, -_TINY))
+
+
+def _first_root(a, b, c):
+    """Smallest s >= 0 with a s² + 2 b s + c = 0 (a > 0), +inf if none."""
+    disc = b * b - a * c
+    root = jnp.sqrt(jnp.maximum(disc, 0.0))
+    a = jnp.maximum(a, _TINY)
+    near, far = (-b - root) / a, (-b + root) / a
+    s = jnp.where(near >= 0, near, far)
+    return jnp.where((disc >= 0) & (s >= 0), s, jnp.inf)
+
+
+def _hit_plane(size, o, d):
+    """z = 0 from its front (d_z < 0), within |x| <= size_0, |y| <= size_1 where those are > 0."""
+    dz = d[2]
+    s = -o[2] / jnp.minimum(dz, -_TINY)
+    x, y = o[0] + s * d[0], o[1] + s * d[1]
+    inside = ((size[0] <= 0) | (jnp.abs(x) <= size[0])) & ((size[1] <= 0) | (jnp.abs(y) <= size[1]))
+    return jnp.where((dz < 0) & (s >= 0) & inside, s, jnp.inf)
+
+
+def _hit_sphere(size, o, d):
+    """|o + s d|² = r²."""
+    a = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    b = o[0] * d[0] + o[1] * d[1] + o[2] * d[2]
+    return _first_root(a, b, o[0] ** 2 + o[1] ** 2 + o[2] ** 2 - size[0] ** 2)
+
+
+def _hit_ellipsoid(size, o, d):
+    """Σ_i ((o_i + s d_i) / a_i)² = 1: a unit sphere after scaling each axis by 1 / a_i."""
+    scaled_o = tuple(o[i] / size[i] for i in range(3))
+    scaled_d = tuple(d[i] / size[i] for i in range(3))
+    return _hit_sphere(jnp.ones(3), scaled_o, scaled_d)
+
+
+def _hit_side(radius, half_length, o, d):
+    """The round side x² + y² = r² of an axis-z tube, for |z| <= h."""
+    a = d[0] * d[0] + d[1] * d[1]
+    b = o[0] * d[0] + o[1] * d[1]
+    s = _first_root(a, b, o[0] ** 2 + o[1] ** 2 - radius ** 2)
+    return jnp.where((a > _TINY) & (jnp.abs(o[2] + s * d[2]) <= half_length), s, jnp.inf)
+
+
+def _hit_capsule(size, o, d):
+    """A tube of radius r = size_0, half-length h = size_1 along z, capped by spheres at z = +-h."""
+    radius, half_length = size[0], size[1]
+    s = _hit_side(radius, half_length, o, d)
+    for centre in (half_length, -half_length):
+        s = jnp.minimum(s, _hit_sphere(size, (o[0], o[1], o[2] - centre), d))
+    return s
+
+
+def _hit_cylinder(size, o, d):
+    """A tube of radius r = size_0, half-length h = size_1 along z, closed by discs at z = +-h."""
+    radius, half_length = size[0], size[1]
+    s = _hit_side(radius, half_length, o, d)
+    dz = _safe(d[2])
+    for cap in (half_length, -half_length):
+        s_cap = (cap - o[2]) / dz
+        x, y = o[0] + s_cap * d[0], o[1] + s_cap * d[1]
+        on_disc = (s_cap >= 0) & (x * x + y * y <= radius ** 2)
+        s = jnp.minimum(s, jnp.where(on_disc, s_cap, jnp.inf))
+    return s
+
+
+def _hit_box(size, o, d):
+    """|x_i| <= a_i: the slab method, s_near = max_i min(s_i-, s_i+), s_far = min_i max(...)."""
+    near, far = -jnp.inf, jnp.inf
+    for i in range(3):
+        inverse = 1.0 / _safe(d[i])
+        s_minus, s_plus = (-size[i] - o[i]) * inverse, (size[i] - o[i]) * inverse
+        near = jnp.maximum(near, jnp.minimum(s_minus, s_plus))
+        far = jnp.minimum(far, jnp.maximum(s_minus, s_plus))
+    s = jnp.where(near >= 0, near, far)
+    return jnp.where((near <= far) & (far >= 0), s, jnp.inf)
+
+
+_HIT = {
+    mjx.GeomType.PLANE: _hit_plane,
+    mjx.GeomType.SPHERE: _hit_sphere,
+    mjx.GeomType.CAPSULE: _hit_capsule,
+    mjx.GeomType.ELLIPSOID: _hit_ellipsoid,
+    mjx.GeomType.CYLINDER: _hit_cylinder,
+    mjx.GeomType.BOX: _hit_box,
+}
+
+
+def visible_geoms(model: mjx.Model, options: RenderOptions) -> np.ndarray:
+    """Ids of the geoms ``options`` lets the camera see (static: from the model's int arrays).
+
+    Raises:
+      ValueError: a visible geom is a mesh or height field (not supported).
+    """
+    keep = np.ones(model.ngeom, bool)
+    if options.geomgroup:
+        groups = np.clip(np.asarray(model.geom_group), 0, mujoco.mjNGROUP - 1)
+        keep &= np.asarray(options.geomgroup, bool)[groups]
+    keep &= ~np.isin(np.asarray(model.geom_bodyid), options.bodyexclude)
+    ids = np.flatnonzero(keep)
+    unsupported = [int(i) for i in ids if int(model.geom_type[i]) not in _HIT]
+    if unsupported:
+        raise ValueError(f"geoms {unsupported} are meshes or height fields, which the renderer "
+                         "does not draw; hide them with options.geomgroup or bodyexclude")
+    return ids
+
+
+def geom_colours(model: mjx.Model) -> jnp.ndarray:
+    """Each geom's rgba by MuJoCo's rule (material rgba unless the geom's rgba is non-default).
 
     Returns:
-      float32[ngeom, 3].
+      float32[ngeom, 4].
     """
+    if model.mat_rgba.shape[0] == 0:
+        return model.geom_rgba
     has_material = model.geom_matid >= 0
     is_default = jnp.all(model.geom_rgba == jnp.asarray(_DEFAULT_GEOM_RGBA), axis=-1)
     material_rgba = model.mat_rgba[jnp.maximum(model.geom_matid, 0)]
-    rgba = jnp.where((has_material & is_default)[:, None], material_rgba, model.geom_rgba)
-    return rgba[:, :3]
+    return jnp.where((has_material & is_default)[:, None], material_rgba, model.geom_rgba)
+
+
+def cast_rays(model: mjx.Model, data: mjx.Data, origin: jnp.ndarray, directions: jnp.ndarray,
+              geoms: np.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Nearest hit of rays o + s d, s >= 0, among ``geoms`` (a static array of geom ids).
+
+    Each geom i with pose (X_i, x_i) sees the ray in its frame, o_i = X_iᵀ (o - x_i),
+    d_i = X_iᵀ d, and is intersected in closed form; the running minimum over geoms keeps the
+    nearest. Geoms of alpha 0 are skipped.
+
+    Args:
+      origin: float32[3], shared by all rays; directions: float32[P, 3].
+
+    Returns:
+      s: float32[P] ray parameter of the hit (+inf if none); geom_id: int32[P] (-1 if none).
+    """
+    alpha = geom_colours(model)[:, 3]
+    d_world = (directions[:, 0], directions[:, 1], directions[:, 2])
+    nearest = jnp.full(directions.shape[:1], jnp.inf, jnp.float32)
+    nearest_id = jnp.full(directions.shape[:1], -1, jnp.int32)
+    for i in geoms:
+        X, x = data.geom_xmat[i], data.geom_xpos[i]
+        o = jnp.sum(X * (origin - x)[:, None], axis=0)
+        d = tuple(X[0, k] * d_world[0] + X[1, k] * d_world[1] + X[2, k] * d_world[2]
+                  for k in range(3))
+        s = _HIT[int(model.geom_type[i])](model.geom_size[i], (o[0], o[1], o[2]), d)
+        closer = (s < nearest) & (alpha[i] > 0)
+        nearest = jnp.where(closer, s, nearest)
+        nearest_id = jnp.where(closer, jnp.int32(i), nearest_id)
+    return nearest, nearest_id
 
 
 def _local_normal(geom_type: jnp.ndarray, size: jnp.ndarray, p: jnp.ndarray) -> jnp.ndarray:
@@ -118,19 +274,22 @@ def _local_normal(geom_type: jnp.ndarray, size: jnp.ndarray, p: jnp.ndarray) -> 
 
     plane: e_z; sphere: p; capsule (radius r, half-length h along z): p - (0, 0, clip(p_z, -h, h));
     ellipsoid (semi-axes a): p / a²; box (half-sizes a): sign(p_i) e_i on the face
-    i = argmax |p_i| / a_i. Other types return zero (the caller substitutes its fallback).
+    i = argmax |p_i| / a_i; cylinder: (p_x, p_y, 0) on the side, sign(p_z) e_z on a cap, whichever
+    of sqrt(p_x² + p_y²) / r and |p_z| / h is larger.
     """
     size = jnp.where(size > 0, size, 1.0)  # unused sizes of other types are 0: keep rows finite
-    plane = jnp.array([0.0, 0.0, 1.0])
-    capsule = p - jnp.array([0.0, 0.0, 1.0]) * jnp.clip(p[2], -size[1], size[1])
+    e_z = jnp.array([0.0, 0.0, 1.0])
+    capsule = p - e_z * jnp.clip(p[2], -size[1], size[1])
     ellipsoid = p / jnp.square(size)
     face = jnp.argmax(jnp.abs(p) / size)
     box = jnp.where(jnp.arange(3) == face, jnp.sign(p[face]), 0.0)
-    normals = jnp.stack([plane, p, capsule, ellipsoid, box, jnp.zeros(3)])
+    on_cap = jnp.abs(p[2]) / size[1] > jnp.sqrt(p[0] ** 2 + p[1] ** 2) / size[0]
+    cylinder = jnp.where(on_cap, jnp.sign(p[2]) * e_z, p * jnp.array([1.0, 1.0, 0.0]))
+    normals = jnp.stack([e_z, p, capsule, ellipsoid, cylinder, box])
     index = jnp.select(
-        [geom_type == mjx.GeomType.PLANE, geom_type == mjx.GeomType.SPHERE,
-         geom_type == mjx.GeomType.CAPSULE, geom_type == mjx.GeomType.ELLIPSOID,
-         geom_type == mjx.GeomType.BOX], jnp.arange(5), 5)
+        [geom_type == mjx.GeomType.SPHERE, geom_type == mjx.GeomType.CAPSULE,
+         geom_type == mjx.GeomType.ELLIPSOID, geom_type == mjx.GeomType.CYLINDER,
+         geom_type == mjx.GeomType.BOX], jnp.arange(1, 6), 0)
     return normals[index]
 
 
@@ -139,24 +298,20 @@ def surface_normal(model: mjx.Model, data: mjx.Data, geom_id: jnp.ndarray, point
     """World-frame unit normal at the hit ``point`` (3,) on geom ``geom_id``, facing the ray.
 
     The point is mapped to the geom frame, p = Xᵀ (point - x), the primitive's analytic normal
-    is taken there and rotated back, n = X n_local; n is flipped when n . direction > 0. Meshes
-    (no analytic normal) and misses get n = -direction / |direction|.
+    is taken there and rotated back, n = X n_local; n is flipped when n . direction > 0. Misses
+    (and the degenerate zero normal) get n = -direction / |direction|.
     """
     safe_id = jnp.maximum(geom_id, 0)
-    xmat, xpos = data.geom_xmat[safe_id], data.geom_xpos[safe_id]
-    p_local = jnp.sum(xmat * (point - xpos)[:, None], axis=0)
+    X, x = data.geom_xmat[safe_id], data.geom_xpos[safe_id]
+    p_local = jnp.sum(X * (point - x)[:, None], axis=0)
     geom_type = jnp.asarray(model.geom_type)[safe_id]
-    n_local = _local_normal(geom_type, model.geom_size[safe_id], p_local)
-    n = jnp.sum(xmat * n_local, axis=-1)
-    facing = -direction
-    n = jnp.where((geom_id >= 0) & (jnp.sum(n * n) > 0), n, facing)
+    n = jnp.sum(X * _local_normal(geom_type, model.geom_size[safe_id], p_local), axis=-1)
+    n = jnp.where((geom_id >= 0) & (jnp.sum(n * n) > 0), n, -direction)
     n = jnp.where(jnp.dot(n, direction) > 0, -n, n)
     return n / jnp.linalg.norm(n)
 
 
 def _check_inputs(model: mjx.Model, data: mjx.Data, camera: Camera) -> None:
-    if model.mat_rgba.shape[0] == 0:
-        raise ValueError("model must have at least one material (mjx.ray indexes mat_rgba)")
     if tuple(jnp.shape(camera.K)) != (3, 3):
         raise ValueError(f"camera.K must have shape (3, 3), got {tuple(jnp.shape(camera.K))}")
     if tuple(jnp.shape(camera.T_cw)) != (4, 4):
@@ -179,23 +334,20 @@ def render(model: mjx.Model, data: mjx.Data, camera: Camera,
       ``options.max_depth`` where nothing is hit; geom_id: int32[H, W], -1 where nothing is hit.
     """
     _check_inputs(model, data, camera)
+    geoms = visible_geoms(model, options)
     origin, directions = camera_rays(camera)
     flat = directions.reshape(-1, 3)
-    with jax.default_matmul_precision("float32"):
-        cast = jax.vmap(lambda vec: mjx.ray(model, data, origin, vec, options.geomgroup, True,
-                                            options.bodyexclude))
-        dist, geom_id = cast(flat)
-    hit = (geom_id >= 0) & (dist <= options.max_depth)
+    dist, geom_id = cast_rays(model, data, origin, flat, geoms)
+    hit = dist <= options.max_depth
     depth = jnp.where(hit, dist, options.max_depth).astype(jnp.float32)
-    geom_id = jnp.where(hit, geom_id, -1).astype(jnp.int32)
+    geom_id = jnp.where(hit, geom_id, -1)
 
     points = origin + depth[:, None] * flat
     normals = jax.vmap(surface_normal, in_axes=(None, None, 0, 0, 0))(
         model, data, geom_id, points, flat)
     to_light = -np.asarray(options.light_dir, np.float32) / np.linalg.norm(options.light_dir)
-    lambert = jnp.maximum(jnp.sum(normals * to_light, axis=-1), 0.0)
-    shade = options.ambient + options.diffuse * lambert
-    colour = geom_albedo(model)[jnp.maximum(geom_id, 0)] * shade[:, None]
+    shade = options.ambient + options.diffuse * jnp.maximum(jnp.sum(normals * to_light, -1), 0.0)
+    colour = geom_colours(model)[jnp.maximum(geom_id, 0), :3] * shade[:, None]
     colour = jnp.where(hit[:, None], colour, jnp.asarray(options.background, jnp.float32))
     rgb = jnp.round(jnp.clip(colour, 0.0, 1.0) * 255.0).astype(jnp.uint8)
 
