@@ -28,6 +28,11 @@ IMAGENET_MEAN = np.array([0.485, 0.456, 0.406])
 IMAGENET_STD = np.array([0.229, 0.224, 0.225])
 
 
+def init_key(seed: int) -> jax.Array:
+    """A key for module inits: 'rbg' init programs compile in about half threefry's time on CPU."""
+    return jax.random.key(seed, impl="rbg")
+
+
 def count(params) -> int:
     return sum(int(np.prod(leaf.shape)) for leaf in jax.tree.leaves(params))
 
@@ -54,7 +59,7 @@ def resnet18_shapes_by_hand() -> list[tuple[int, ...]]:
 
 @pytest.fixture(scope="module")
 def encoder_params():
-    return jax.jit(ImageEncoder(pool="avg").init)(jax.random.key(0), jnp.zeros((1, 32, 32, 3)))["params"]
+    return jax.jit(ImageEncoder(pool="avg").init)(init_key(0), jnp.zeros((1, 32, 32, 3)))["params"]
 
 
 @pytest.fixture(scope="module")
@@ -141,6 +146,12 @@ def test_spatial_softmax_encoder_shape_and_rejects_unknown_pool(images):
         ImageEncoder(pool="max").init(jax.random.key(0), images)
 
 
+def test_narrow_trunk_gives_its_last_width_as_features(images):
+    encoder = ImageEncoder(stage_widths=(16, 32, 48, 64))
+    params = jax.eval_shape(encoder.init, jax.random.key(0), images)
+    assert jax.eval_shape(encoder.apply, params, images).shape == (2, 64)
+
+
 def test_bfloat16_encoder_stays_close_to_float32(encoder_params, images):
     reference = ImageEncoder(dtype=jnp.float32).apply({"params": encoder_params}, images)
     low = jax.jit(ImageEncoder(dtype=jnp.bfloat16).apply)({"params": encoder_params}, images)
@@ -180,7 +191,7 @@ def test_spatial_softmax_against_numpy():
 def test_spatial_softmax_module_is_1x1_conv_then_keypoints():
     features = np.asarray(jax.random.normal(jax.random.key(3), (2, 4, 6, 8)))
     module = SpatialSoftmax(num_keypoints=3)
-    params = module.init(jax.random.key(4), features)["params"]
+    params = module.init(init_key(4), features)["params"]
     kernel = np.asarray(params["keypoint_conv"]["kernel"])[0, 0]  # (8, 3)
     maps = features @ kernel + np.asarray(params["keypoint_conv"]["bias"])
     expected = spatial_softmax_numpy(maps, 1.0).reshape(2, 6)  # (x0, y0, x1, y1, x2, y2)
@@ -222,7 +233,7 @@ def test_center_crop_and_crop_shape():
 def test_mlp_against_numpy():
     x = np.asarray(jax.random.normal(jax.random.key(7), (5, 3)))
     module = MLP(widths=(8, 4))
-    params = module.init(jax.random.key(8), x)["params"]
+    params = module.init(init_key(8), x)["params"]
     hidden = np.maximum(x @ np.asarray(params["dense0"]["kernel"]) + np.asarray(params["dense0"]["bias"]), 0)
     expected = hidden @ np.asarray(params["dense1"]["kernel"]) + np.asarray(params["dense1"]["bias"])
     np.testing.assert_allclose(module.apply({"params": params}, x), expected, rtol=1e-5, atol=1e-6)
@@ -263,7 +274,7 @@ def unet_parameter_count_by_hand(dims, action_dim, cond_dim, embed_dim, kernel=5
 def unet():
     module = ConditionalUnet1D(down_dims=SMALL_DIMS, step_embed_dim=EMBED_DIM)
     sample = jnp.zeros((2, 8, ACTION_DIM))
-    params = jax.jit(module.init)(jax.random.key(10), sample, jnp.zeros((2,), jnp.int32), jnp.zeros((2, COND_DIM)))
+    params = jax.jit(module.init)(init_key(10), sample, jnp.zeros((2,), jnp.int32), jnp.zeros((2, COND_DIM)))
     return module, params, jax.jit(module.apply)
 
 

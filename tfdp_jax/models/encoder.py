@@ -1,11 +1,13 @@
 """Image encoder: the ResNet-18-GN trunk followed by a pooling, one per camera stream."""
 
+from collections.abc import Sequence
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
 from tfdp_jax.models.pooling import SpatialSoftmax, global_average_pool
-from tfdp_jax.models.resnet import ResNet18
+from tfdp_jax.models.resnet import STAGE_WIDTHS, ResNet18
 
 POOLS = ("avg", "spatial_softmax")
 
@@ -22,12 +24,14 @@ class ImageEncoder(nn.Module):
       num_keypoints: keypoints of the spatial softmax (ignored by 'avg').
       normalize_imagenet: apply ImageNet mean / std normalisation inside the trunk.
       dtype: computation dtype (float32 or bfloat16); parameters and outputs stay float32.
+      stage_widths: the trunk's widths (``ResNet18``); 'avg' gives F = stage_widths[-1].
     """
 
     pool: str = "avg"
     num_keypoints: int = 32
     normalize_imagenet: bool = True
     dtype: jnp.dtype = jnp.float32
+    stage_widths: Sequence[int] = STAGE_WIDTHS
 
     @nn.compact
     def __call__(self, images: jax.Array) -> jax.Array:
@@ -36,7 +40,7 @@ class ImageEncoder(nn.Module):
         if images.ndim < 4 or images.shape[-1] != 3:
             raise ValueError(f"images must have shape (..., H, W, 3) with a batch axis, got {images.shape}")
         leading = images.shape[:-3]
-        feature_map = ResNet18(self.normalize_imagenet, self.dtype, name="trunk")(
+        feature_map = ResNet18(self.normalize_imagenet, self.dtype, self.stage_widths, name="trunk")(
             images.reshape((-1,) + images.shape[-3:])
         )
         if self.pool == "avg":

@@ -24,7 +24,7 @@ from tfdp_jax.models.norm import group_norm_by_size
 
 CHANNELS_PER_GROUP = 16
 STAGE_WIDTHS = (64, 128, 256, 512)
-BLOCKS_PER_STAGE = (2, 2, 2, 2)
+BLOCKS_PER_STAGE = 2
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -72,19 +72,21 @@ class BasicBlock(nn.Module):
 
 
 class ResNet18(nn.Module):
-    """ResNet-18-GN trunk: (B, H, W, 3) floats in [0, 1] -> (B, h, w, 512) feature map.
+    """ResNet-18-GN trunk: (B, H, W, 3) floats in [0, 1] -> (B, h, w, 512) float32 feature map.
 
     Attributes:
       normalize_imagenet: subtract ImageNet's per-channel mean and divide by its std first
         (``(x - mean) / std``), as pretrained-style trunks expect.
       dtype: computation dtype of the convolutions (float32 or bfloat16); parameters stay
         float32, GroupNorm runs and returns float32 (see ``norm.py``). The map is float32.
+      stage_widths: channels of the stem and the four stages, ResNet-18's (64, 128, 256, 512) by
+        default; narrower multiples of 16 (e.g. (16, 32, 64, 128)) make a cheap trunk for smoke
+        runs on a CPU. The map has ``stage_widths[-1]`` channels.
     """
 
     normalize_imagenet: bool = True
     dtype: jnp.dtype = jnp.float32
     stage_widths: Sequence[int] = STAGE_WIDTHS
-    blocks_per_stage: Sequence[int] = BLOCKS_PER_STAGE
 
     @nn.compact
     def __call__(self, images: jax.Array) -> jax.Array:
@@ -96,8 +98,8 @@ class ResNet18(nn.Module):
         x = _conv(self.stage_widths[0], 7, 2, self.dtype, "stem_conv")(x)
         x = nn.relu(group_norm_by_size(CHANNELS_PER_GROUP, "stem_norm")(x))
         x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
-        for stage, (width, blocks) in enumerate(zip(self.stage_widths, self.blocks_per_stage)):
-            for block in range(blocks):
+        for stage, width in enumerate(self.stage_widths):
+            for block in range(BLOCKS_PER_STAGE):
                 stride = 2 if stage > 0 and block == 0 else 1
                 x = BasicBlock(width, stride, self.dtype, name=f"stage{stage + 1}_block{block}")(x)
         return x.astype(jnp.float32)
