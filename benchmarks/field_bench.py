@@ -8,7 +8,7 @@ For each image size S x S, trace length T and batch B it times, in microseconds 
 Every JAX function is jitted and vmapped over the batch; the first call (compilation) is a
 warm-up and is excluded; each timing blocks until the result is ready and is the best (minimum)
 of several rounds, the estimate least disturbed by other work on a shared machine (the JSON also
-keeps the median). The speed-ups are naive / separable and the paper's ~1.2 ms / separable.
+keeps the median and the first call's time, which includes compilation). The speed-ups are naive / separable and the paper's ~1.2 ms / separable.
 Naive configurations whose broadcast holds more than --naive-max-elements values (B·T·H·W,
 4 bytes each if XLA materialises them) are skipped and shown as "skip".
 
@@ -38,24 +38,29 @@ SIGMA = 4.0
 
 
 def naive_field(uv, valid, height, width, sigma):
-    """Σ_t valid_t exp(-((u - u_t)² + (v - v_t)²) / (2σ²)) as one [T, H, W] broadcast."""
-    v = jnp.arange(height, dtype=jnp.float32)[None, :, None]
-    u = jnp.arange(width, dtype=jnp.float32)[None, None, :]
-    d2 = (u - uv[:, 0, None, None]) ** 2 + (v - uv[:, 1, None, None]) ** 2
-    return jnp.sum(valid[:, None, None] * jnp.exp(-d2 / (2.0 * sigma**2)), axis=0)
+    """Σ_t valid_t exp(-((u - u_t)² + (v - v_t)²) / (2σ²)) as one [H, W, T] broadcast.
+
+    T is the minor axis, so the sum is a row reduction (3x faster on CPU than summing axis 0).
+    """
+    v = jnp.arange(height, dtype=jnp.float32)[:, None, None]
+    u = jnp.arange(width, dtype=jnp.float32)[None, :, None]
+    d2 = (u - uv[:, 0]) ** 2 + (v - uv[:, 1]) ** 2
+    return jnp.sum(valid * jnp.exp(-d2 / (2.0 * sigma**2)), axis=-1)
 
 
 def numpy_field(uv, valid, height, width, sigma):
-    """The naive sum in vectorised NumPy float32."""
-    v = np.arange(height, dtype=np.float32)[None, :, None]
-    u = np.arange(width, dtype=np.float32)[None, None, :]
-    d2 = (u - uv[:, 0, None, None]) ** 2 + (v - uv[:, 1, None, None]) ** 2
-    return np.sum(valid[:, None, None] * np.exp(-d2 / np.float32(2.0 * sigma**2)), axis=0)
+    """The naive sum in vectorised NumPy float32, same layout."""
+    v = np.arange(height, dtype=np.float32)[:, None, None]
+    u = np.arange(width, dtype=np.float32)[None, :, None]
+    d2 = (u - uv[:, 0]) ** 2 + (v - uv[:, 1]) ** 2
+    return np.sum(valid * np.exp(-d2 / np.float32(2.0 * sigma**2)), axis=-1)
 
 
-def round_seconds(call, rounds: int, min_round_seconds: float) -> list[float]:
-    """The mean time of one ``call()`` in each of ``rounds`` rounds, after an excluded warm-up."""
+def round_seconds(call, rounds: int, min_round_seconds: float) -> tuple[float, list[float]]:
+    """The first call's time (compilation), and the mean time of one ``call()`` in each round."""
+    start = time.perf_counter()
     jax.block_until_ready(call())
+    first = time.perf_counter() - start
     start = time.perf_counter()
     jax.block_until_ready(call())
     once = time.perf_counter() - start
@@ -67,7 +72,7 @@ def round_seconds(call, rounds: int, min_round_seconds: float) -> list[float]:
             out = call()
         jax.block_until_ready(out)
         times.append((time.perf_counter() - start) / calls)
-    return times
+    return first, times
 
 
 def bench_config(size, points, batch, args, rng):
@@ -77,7 +82,8 @@ def bench_config(size, points, batch, args, rng):
     row = {"size": size, "points": points, "batch": batch}
 
     def time_it(name, call, frames=batch):
-        times = round_seconds(call, args.rounds, args.min_round_seconds)
+        first, times = round_seconds(call, args.rounds, args.min_round_seconds)
+        row[f"{name}_first_call_s"] = first
         row[f"{name}_median_us"] = 1e6 * statistics.median(times) / frames
         return 1e6 * min(times) / frames
 
@@ -87,7 +93,8 @@ def bench_config(size, points, batch, args, rng):
 
     step = jax.jit(jax.vmap(functools.partial(accumulate_field, sigma=SIGMA)))
     fields = jnp.zeros((batch, size, size), jnp.float32)
-    row["accumulate_us"] = time_it("accumulate", lambda: step(fields, uv_d[:, 0], valid_d[:, 0]))
+    point, point_valid = jax.device_put(uv[:, 0]), jax.device_put(valid[:, 0])
+    row["accumulate_us"] = time_it("accumulate", lambda: step(fields, point, point_valid))
 
     if batch * points * size * size <= args.naive_max_elements:
         naive = jax.jit(jax.vmap(functools.partial(naive_field, height=size, width=size,
