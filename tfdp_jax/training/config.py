@@ -55,3 +55,16 @@ class TrainConfig:
     @classmethod
     def from_json(cls, text: str) -> "TrainConfig":
         return cls(**json.loads(text))
+
+
+PAPER = TrainConfig()
+"""The paper's optimisation (batch 32, ~150 epochs of its demonstrations)."""
+
+SMOKE = TrainConfig(batch_size=8, num_steps=50, warmup_steps=10, checkpoint_every=50, log_every=10)
+"""A pipeline check of a few dozen steps."""
+
+QUICK = TrainConfig(batch_size=16, num_steps=2000, warmup_steps=100, learning_rate=3e-4,
+                    checkpoint_every=500, log_every=50)
+"""A short CPU run to go with the quick policy preset (the lead sizes it for the 2-core machine)."""
+
+PRESETS = {"paper": PAPER, "smoke": SMOKE, "quick": QUICK}

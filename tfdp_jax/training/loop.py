@@ -3,7 +3,8 @@
 The loop never synchronises with the device between reports: each step's metrics stay on the
 device until the next report (or checkpoint) fetches them all at once. Every fetched loss is
 checked; a non-finite one stops the run with its step number BEFORE the state that produced it
-can be checkpointed, so the last checkpoint on disk is always a good one.
+can be checkpointed (and parameters are checked before each save), so the last checkpoint on
+disk is always a good one.
 """
 
 from __future__ import annotations
@@ -12,23 +13,39 @@ import time
 from collections.abc import Callable, Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from tfdp_jax.data import Dataset
 from tfdp_jax.policy import Policy, PolicyConfig
-from tfdp_jax.training.checkpoint import checkpoint_manager, restore_state, save_state, write_run_files
+from tfdp_jax.training.checkpoint import (checkpoint_manager, read_run_files, restore_state, save_state,
+                                          write_run_files)
 from tfdp_jax.training.config import TrainConfig
 from tfdp_jax.training.state import TrainState, create_train_state
 from tfdp_jax.training.step import make_train_step, replicate
 
 
 class NonFiniteLossError(RuntimeError):
-    """The loss became NaN or infinite; ``step`` is the first update that produced it."""
+    """The loss (or, at a checkpoint, a parameter) became NaN or infinite at update ``step``."""
 
-    def __init__(self, step: int, loss: float, last_checkpoint: int | None):
-        self.step, self.loss, self.last_checkpoint = step, loss, last_checkpoint
-        super().__init__(f"loss is {loss} at step {step}; the last good checkpoint is step "
-                         f"{last_checkpoint}")
+    def __init__(self, step: int, what: str, last_checkpoint: int | None):
+        self.step, self.last_checkpoint = step, last_checkpoint
+        super().__init__(f"{what} at step {step}; training stopped, the last good checkpoint is "
+                         f"step {last_checkpoint}")
+
+
+@jax.jit
+def _all_finite(tree) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
+
+
+def _saved_policy(out_dir: str, policy: Policy, config: TrainConfig) -> Policy:
+    """The run folder's policy (with its normaliser), which a resumed run must match."""
+    saved, saved_config = read_run_files(out_dir)
+    if saved.config != policy.config or saved_config != config:
+        raise ValueError(f"{out_dir}: resume needs the run's own policy and train configuration "
+                         f"(policy_config.json, train_config.json); got different ones")
+    return saved
 
 
 def _unreplicate(tree):
@@ -46,7 +63,8 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
       out_dir: the run folder (``checkpoint.py``).
       config: optimisation, batch (global), steps, checkpoint and log intervals, seed.
       devices: the devices to split the batch over (default: all local devices).
-      resume: continue from the latest checkpoint in ``out_dir`` if there is one.
+      resume: continue from the latest checkpoint in ``out_dir`` if there is one, with the run's
+        saved normaliser (the configurations must be the run's own).
       progress: called after every report with {'step', 'loss' (mean since the last report),
         'grad_norm', 'learning_rate', 'ema_decay', 'steps_per_s', 'samples_per_s',
         'elapsed_s', 'checkpoint' (the step saved, or None)}.
@@ -60,11 +78,15 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     """
     devices = list(jax.local_devices() if devices is None else devices)
     policy = Policy.for_dataset(policy_config, dataset)
-    train_step = make_train_step(policy, config, devices)
     manager = checkpoint_manager(out_dir, config)
-    write_run_files(out_dir, policy, config)
+    resuming = resume and manager.latest_step() is not None
+    if resuming:
+        policy = _saved_policy(out_dir, policy, config)
+    else:
+        write_run_files(out_dir, policy, config)
+    train_step = make_train_step(policy, config, devices)
     state = create_train_state(policy, config)
-    if resume and manager.latest_step() is not None:
+    if resuming:
         state = restore_state(manager, state)
     first_step = int(state.step)
 
@@ -79,25 +101,29 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         losses = np.array([m["loss"][0] for m in block])
         for offset, loss in enumerate(losses):
             if not np.isfinite(loss):
-                raise NonFiniteLossError(done - len(losses) + offset + 1, float(loss),
+                raise NonFiniteLossError(done - len(losses) + offset + 1, f"the loss is {loss}",
                                          manager.latest_step())
         history["step"].extend(range(done - len(losses) + 1, done + 1))
         history["loss"].extend(losses.tolist())
         saved = None
         if save:
-            save_state(manager, _unreplicate(replicated))
+            state = _unreplicate(replicated)
+            if not _all_finite(state.params):
+                raise NonFiniteLossError(done, "a parameter is not finite", manager.latest_step())
+            save_state(manager, state)
             saved = done
         now = time.perf_counter()
         rate = len(losses) / max(now - last_report, 1e-9)
-        if progress is not None:
-            last = block[-1]
-            progress({"step": done, "loss": float(losses.mean()),
-                      "grad_norm": float(last["grad_norm"][0]),
-                      "learning_rate": float(last["learning_rate"][0]),
-                      "ema_decay": float(last["ema_decay"][0]), "steps_per_s": rate,
-                      "samples_per_s": rate * config.batch_size, "elapsed_s": now - started,
-                      "checkpoint": saved})
+        last = block[-1]
+        record = {"step": done, "loss": float(losses.mean()),
+                  "grad_norm": float(last["grad_norm"][0]),
+                  "learning_rate": float(last["learning_rate"][0]),
+                  "ema_decay": float(last["ema_decay"][0]), "steps_per_s": rate,
+                  "samples_per_s": rate * config.batch_size, "elapsed_s": now - started,
+                  "checkpoint": saved}
         pending, last_report = [], now
+        if progress is not None:
+            progress(record)
 
     try:
         for done in range(first_step + 1, config.num_steps + 1):

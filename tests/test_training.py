@@ -1,0 +1,145 @@
+"""EMA and schedule formulas, exact resume, the NaN stop, learning, and 2 devices == 1 device."""
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tfdp_jax.data import load_dataset
+from tfdp_jax.data.synthetic import write_synthetic_dataset
+from tfdp_jax.policy import SMOKE
+from tfdp_jax.training import (NonFiniteLossError, TrainConfig, checkpoint_manager, ema_decay,
+                               learning_rate_schedule, load_trained_policy, train)
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+POLICY = dataclasses.replace(SMOKE, variant="dp")
+SHORT_RUN = TrainConfig(batch_size=4, num_steps=6, warmup_steps=2, learning_rate=1e-3,
+                        checkpoint_every=3, log_every=1, seed=7)
+
+
+def test_ema_decay_is_diffusion_policys_warmup():
+    config = TrainConfig()
+    for n in (0, 1, 2, 3, 50, 10_000, 10_000_000):
+        k = max(n - 1, 0)
+        expected = 0.0 if k == 0 else min(1 - (1 + k) ** -0.75, 0.9999)
+        assert float(ema_decay(jnp.int32(n), config)) == pytest.approx(expected, rel=1e-6, abs=1e-7)
+
+
+def test_learning_rate_warms_up_linearly_then_decays_by_cosine():
+    config = TrainConfig(warmup_steps=500, num_steps=10_500)
+    schedule = learning_rate_schedule(config)
+    for step in (0, 250, 500, 3000, 5500, 10_500):
+        if step <= 500:
+            expected = 1e-4 * step / 500
+        else:
+            expected = 0.5e-4 * (1 + math.cos(math.pi * (step - 500) / 10_000))
+        assert float(schedule(step)) == pytest.approx(expected, rel=1e-5, abs=1e-12)
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory):
+    return write_synthetic_dataset(str(tmp_path_factory.mktemp("data")), (8, 6), 32, seed=1)
+
+
+@pytest.fixture(scope="module")
+def dataset(dataset_dir):
+    return load_dataset(dataset_dir, POLICY.rendering)
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop_at(step):
+    def progress(record):
+        if record["step"] == step:
+            raise _Stop
+    return progress
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(dataset, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("run_a"))
+    _, state, history = train(POLICY, dataset, out, SHORT_RUN)
+    return out, state, history
+
+
+def test_stop_and_resume_gives_the_uninterrupted_losses(dataset, uninterrupted, tmp_path):
+    _, state_a, history_a = uninterrupted
+    out = str(tmp_path / "run_b")
+    with pytest.raises(_Stop):
+        train(POLICY, dataset, out, SHORT_RUN, progress=_stop_at(3))
+    assert checkpoint_manager(out, SHORT_RUN).latest_step() == 3
+    _, state_b, history_b = train(POLICY, dataset, out, SHORT_RUN, resume=True)
+    np.testing.assert_array_equal(history_b["step"], [4, 5, 6])
+    np.testing.assert_allclose(history_b["loss"], history_a["loss"][3:], rtol=1e-6)
+    for a, b in zip(jax.tree.leaves(state_a.ema_params), jax.tree.leaves(state_b.ema_params)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    assert history_a["loss"].shape == (6,) and np.all(np.isfinite(history_a["loss"]))
+
+    # A NaN in the data: the run stops naming the step and keeps the last good checkpoint.
+    broken = str(tmp_path / "run_c")
+    shutil.copytree(out, broken)
+    shutil.rmtree(os.path.join(broken, "checkpoints", "6"))
+    nan_data = dataset.replace(action=jnp.full_like(dataset.action, jnp.nan))
+    with pytest.raises(NonFiniteLossError, match="step 4; .* last good checkpoint is step 3") as error:
+        train(POLICY, nan_data, broken, SHORT_RUN, resume=True)
+    assert error.value.step == 4
+    assert checkpoint_manager(broken, SHORT_RUN).latest_step() == 3
+    policy, ema_params, step = load_trained_policy(broken)
+    assert step == 3 and policy.config.variant == "dp"
+    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(ema_params))
+
+
+def test_training_drives_the_loss_down_fivefold(dataset, tmp_path):
+    config = TrainConfig(batch_size=8, num_steps=400, warmup_steps=10, learning_rate=1e-2,
+                         checkpoint_every=400, log_every=50, seed=0)
+    records = []
+    train(POLICY, dataset, str(tmp_path), config, progress=records.append)
+    first, last = records[0]["loss"], records[-1]["loss"]
+    assert last * 5 <= first, [r["loss"] for r in records]
+
+
+_TWO_DEVICES = textwrap.dedent("""
+    import dataclasses, json, sys
+    import jax
+    from tfdp_jax.data import load_dataset
+    from tfdp_jax.policy import SMOKE
+    from tfdp_jax.training import TrainConfig, train
+    assert jax.device_count() == 2, jax.devices()
+    data, out = sys.argv[1], sys.argv[2]
+    policy = dataclasses.replace(SMOKE, variant="dp")
+    dataset = load_dataset(data, policy.rendering)
+    config = TrainConfig(**json.loads(sys.argv[3]))
+    curves = {}
+    for n in (1, 2):
+        _, _, history = train(policy, dataset, f"{out}/devices{n}", config, devices=jax.devices()[:n])
+        curves[n] = history["loss"].tolist()
+    print("CURVES" + json.dumps(curves))
+""")
+
+
+def test_two_devices_reproduce_one_device(dataset_dir, uninterrupted, tmp_path):
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               JAX_COMPILATION_CACHE_DIR=os.path.join(REPO, ".jax_cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
+    result = subprocess.run(
+        [sys.executable, "-c", _TWO_DEVICES, dataset_dir, str(tmp_path),
+         json.dumps(dataclasses.asdict(SHORT_RUN))],
+        env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    curves = json.loads(result.stdout.split("CURVES")[-1])
+    one, two = np.array(curves["1"]), np.array(curves["2"])
+    assert one.shape == (6,)
+    np.testing.assert_allclose(two, one, rtol=1e-4)
+    np.testing.assert_allclose(one, uninterrupted[2]["loss"], rtol=1e-6)  # same seed, same curve
