@@ -10,7 +10,8 @@ warm-up and is excluded; each timing blocks until the result is ready and is the
 of several rounds, the estimate least disturbed by other work on a shared machine (the JSON also
 keeps the median and the first call's time, which includes compilation). The speed-ups are naive / separable and the paper's ~1.2 ms / separable.
 Naive configurations whose broadcast holds more than --naive-max-elements values (B·T·H·W,
-4 bytes each if XLA materialises them) are skipped and shown as "skip".
+4 bytes each if XLA materialises them; default 5e8 on CPU, 1e8 on GPU, where XLA took minutes
+to compile the batch-256 naive sum) are skipped and shown as "skip".
 
     python benchmarks/field_bench.py [--quick] [--json FILE]
 
@@ -135,14 +136,19 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[96, 128, 224])
     parser.add_argument("--points", type=int, nargs="+", default=[100, 300, 1000])
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 256])
-    parser.add_argument("--naive-max-elements", type=float, default=5e8,
-                        help="skip naive runs whose B*T*H*W broadcast exceeds this")
-    parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--min-round-seconds", type=float, default=0.1)
+    parser.add_argument("--naive-max-elements", type=float, default=None,
+                        help="skip naive runs whose B*T*H*W broadcast exceeds this (default 5e8 "
+                             "on CPU, 1e8 elsewhere: XLA took minutes to compile the batch-256 "
+                             "naive sum on GPU)")
+    parser.add_argument("--rounds", type=int, default=10)
+    parser.add_argument("--min-round-seconds", type=float, default=0.01,
+                        help="short rounds: the best one is the least disturbed by other load")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args()
     if args.quick:
         args.sizes, args.points, args.batches = [128], [100, 300], [1, 256]
+    if args.naive_max_elements is None:
+        args.naive_max_elements = 5e8 if jax.default_backend() == "cpu" else 1e8
 
     device = jax.devices()[0]
     meta = {"date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
