@@ -13,7 +13,8 @@ import pytest
 
 from tfdp_jax.data import load_dataset, render_episode_views, window_indices
 from tfdp_jax.data.synthetic import write_synthetic_dataset
-from tfdp_jax.policy import PAPER, PRESETS, SMOKE, VARIANT_STREAMS, Normalizer, Policy, PolicyConfig, Runner
+from tfdp_jax.policy import (PAPER, PRESETS, SEED_AXES, SMOKE, VARIANT_STREAMS, Normalizer, Policy,
+                             PolicyConfig, Runner)
 
 IMAGE_STREAMS = ("global", "side", "wrist", "trace", "focused_global")
 
@@ -123,8 +124,9 @@ def test_runner_replays_a_demo_with_the_loaders_views_and_windows(dataset, tfdp_
     """Online (trace buffer + incremental field), vmapped over two seeds, vs the offline loader."""
     runner, cfg = tfdp_runner, tfdp_runner.policy.config
     length = 10
-    step = jax.jit(jax.vmap(Runner.step, in_axes=(None, 0, None, 0)))
-    state = jax.vmap(lambda _: runner.init(dataset.camera(0), max_trace_len=16))(jnp.arange(2))
+    step = jax.jit(jax.vmap(Runner.step, in_axes=(None, SEED_AXES, None, 0), out_axes=(0, SEED_AXES)))
+    state = jax.vmap(lambda _: runner.init(dataset.camera(0), max_trace_len=16),
+                     out_axes=SEED_AXES, axis_size=2)(jnp.arange(2))
     keys = jax.random.split(jax.random.PRNGKey(4), (length, 2))
     chunks = []
     for t in range(length):

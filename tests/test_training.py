@@ -101,12 +101,12 @@ def test_stop_and_resume_gives_the_uninterrupted_losses(dataset, uninterrupted, 
 
 
 def test_training_drives_the_loss_down_fivefold(dataset, tmp_path):
-    config = TrainConfig(batch_size=8, num_steps=400, warmup_steps=10, learning_rate=1e-2,
-                         checkpoint_every=400, log_every=50, seed=0)
-    records = []
-    train(POLICY, dataset, str(tmp_path), config, progress=records.append)
-    first, last = records[0]["loss"], records[-1]["loss"]
-    assert last * 5 <= first, [r["loss"] for r in records]
+    """DDPM's epsilon loss on 14 frames: ~1.2 at initialisation, ~0.2 after 500 steps."""
+    config = TrainConfig(batch_size=8, num_steps=500, warmup_steps=10, learning_rate=3e-3,
+                         checkpoint_every=500, log_every=100, seed=0)
+    _, _, history = train(POLICY, dataset, str(tmp_path), config)
+    first, last = history["loss"][:10].mean(), history["loss"][-50:].mean()
+    assert last * 5 <= first, (first, last)
 
 
 _TWO_DEVICES = textwrap.dedent("""

@@ -4,10 +4,10 @@ from tfdp_jax.policy.config import PAPER, PRESETS, QUICK, SMOKE, VARIANT_STREAMS
 from tfdp_jax.policy.network import ObservationEncoder, PolicyNetwork
 from tfdp_jax.policy.normalizer import Normalizer
 from tfdp_jax.policy.policy import Policy
-from tfdp_jax.policy.runner import Runner, RunnerState
+from tfdp_jax.policy.runner import SEED_AXES, Runner, RunnerState
 
 __all__ = [
     "Normalizer", "ObservationEncoder", "PAPER", "PRESETS", "Policy", "PolicyConfig",
-    "PolicyNetwork", "QUICK", "Runner", "RunnerState", "SMOKE", "VARIANTS",
+    "PolicyNetwork", "QUICK", "Runner", "RunnerState", "SEED_AXES", "SMOKE", "VARIANTS",
     "VARIANT_STREAMS",
 ]

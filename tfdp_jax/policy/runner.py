@@ -14,7 +14,12 @@ Each control step t, given the cameras' images and the end-effector position p_t
 
 Everything is a pure function of (state, obs, rng); ``Runner`` itself is a pytree holding the
 policy and its parameters, so pass it as an argument of the jitted function (its parameters are
-then shared, not copied, when ``step`` is vmapped over seeds).
+then shared, not copied, when ``step`` is vmapped over seeds). Rollouts vmapped together share
+their step counter; vmapping with ``SEED_AXES`` keeps that counter unbatched, so the re-planning
+``lax.cond`` stays a branch (a batched predicate would turn it into a select that runs the policy
+every step):
+
+    step = jax.vmap(Runner.step, in_axes=(None, SEED_AXES, 0, 0), out_axes=(0, SEED_AXES))
 """
 
 from __future__ import annotations
@@ -53,6 +58,11 @@ class RunnerState:
     window: dict[str, jax.Array]
     actions: jax.Array
     step: jax.Array
+
+
+SEED_AXES = RunnerState(camera=0, trace_uv=0, trace_valid=0, trace_count=0, field=0, window=0,
+                        actions=0, step=None)
+"""``vmap`` axes of a RunnerState batched over seeds that advance in lockstep."""
 
 
 @struct.dataclass
