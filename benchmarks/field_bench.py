@@ -8,7 +8,8 @@ For each image size S x S, trace length T and batch B it times, in microseconds 
 Every JAX function is jitted and vmapped over the batch; the first call (compilation) is a
 warm-up and is excluded; each timing blocks until the result is ready and is the best (minimum)
 of several rounds, the estimate least disturbed by other work on a shared machine (the JSON also
-keeps the median and the first call's time, which includes compilation). The speed-ups are naive / separable and the paper's ~1.2 ms / separable.
+keeps the median and the first call's time, which includes compilation). The speed-ups are
+naive / separable and the paper's ~1.2 ms / separable.
 Naive configurations whose broadcast holds more than --naive-max-elements values (B·T·H·W,
 4 bytes each if XLA materialises them; default 5e8 on CPU, 1e8 on GPU, where XLA took minutes
 to compile the batch-256 naive sum) are skipped and shown as "skip".
@@ -153,7 +154,8 @@ def main() -> None:
     device = jax.devices()[0]
     meta = {"date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "backend": jax.default_backend(), "device": device.device_kind,
-            "cpu_count": os.cpu_count(), "load_average_1min": os.getloadavg()[0], "jax": jax.__version__, "sigma": SIGMA,
+            "cpu_count": os.cpu_count(), "load_average_1min": os.getloadavg()[0],
+            "jax": jax.__version__, "sigma": SIGMA,
             "paper_field_us": PAPER_FIELD_US, "naive_max_elements": args.naive_max_elements,
             "rounds": args.rounds,
             "unit": "microseconds per frame; *_us best of rounds, *_median_us median"}

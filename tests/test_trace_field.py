@@ -68,6 +68,14 @@ def test_field_matches_loop_reference(field_jit, trace, sigma):
     assert_field_close(field, field_reference(uv, valid, H, W, sigma))
 
 
+def test_sigma_may_be_traced(trace):
+    uv, valid = trace
+    field = jax.jit(lambda s: gaussian_field(uv, valid, H, W, s))(2.5)
+    assert_field_close(field, field_reference(uv, valid, H, W, 2.5))
+    grad = jax.grad(lambda s: gaussian_field(uv, valid, H, W, s).sum())(2.5)
+    assert np.isfinite(float(grad)) and float(grad) > 0  # wider Gaussians hold more mass
+
+
 def test_default_precision_is_accurate_on_cpu(trace):
     uv, valid = trace
     field = gaussian_field(uv, valid, H, W, 2.5, precision=jax.lax.Precision.DEFAULT)

@@ -24,7 +24,7 @@ def _normalize(v: jnp.ndarray) -> jnp.ndarray:
 
 
 def _rotate(R: jnp.ndarray, v: jnp.ndarray) -> jnp.ndarray:
-    """R @ v as an exact float32 sum (a GPU matmul may round to TF32)."""
+    """R @ v as a plain float32 sum (a GPU matmul may round to TF32)."""
     return jnp.sum(R * v, axis=-1)
 
 
@@ -94,7 +94,7 @@ class Camera:
 
     @classmethod
     def from_mujoco(cls, pos, xmat, fovy_deg, height: int, width: int) -> "Camera":
-        """The camera MuJoCo renders from ``data.cam_xpos[i]``, ``data.cam_xmat[i]``, ``model.cam_fovy[i]``.
+        """The camera MuJoCo renders, from ``cam_xpos[i]``, ``cam_xmat[i]`` and ``cam_fovy[i]``.
 
         MuJoCo's ``cam_xmat`` (3x3, or its 9 row-major entries) has as columns the camera's
         x (right), y (up) and z (backward: the camera looks along -z) axes in world. OpenCV axes

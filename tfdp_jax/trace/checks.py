@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numbers
+
 import jax
 import jax.numpy as jnp
 
@@ -13,19 +15,21 @@ def check_shape(name: str, array, shape: tuple[int, ...]) -> None:
 
 
 def check_image_size(height, width) -> None:
-    """Raises ValueError unless ``height`` and ``width`` are positive Python ints (static shapes)."""
-    if not (isinstance(height, int) and isinstance(width, int) and height > 0 and width > 0):
+    """Raises ValueError unless ``height`` and ``width`` are positive integers (static shapes)."""
+    if not all(isinstance(n, numbers.Integral) and n > 0 for n in (height, width)):
         raise ValueError(f"height and width must be positive ints, got {height!r} x {width!r}")
 
 
-def check_sigma(sigma) -> None:
-    """Raises ValueError unless ``sigma`` is a scalar and, when concrete, > 0."""
-    if jnp.ndim(sigma) != 0:
-        raise ValueError(f"sigma must be a scalar (shape ()), got shape {jnp.shape(sigma)}")
-    if isinstance(sigma, jax.core.Tracer):
+def check_positive(name: str, value) -> None:
+    """Raises ValueError unless ``value`` is a scalar and, when concrete (not traced), > 0."""
+    if jnp.ndim(value) != 0:
+        raise ValueError(f"{name} must be a scalar (shape ()), got shape {jnp.shape(value)}")
+    try:
+        concrete = float(value)
+    except jax.errors.ConcretizationTypeError:
         return
-    if not float(sigma) > 0.0:
-        raise ValueError(f"sigma must be > 0, got {sigma}")
+    if not concrete > 0.0:
+        raise ValueError(f"{name} must be > 0, got {value}")
 
 
 def check_trace(uv, valid) -> None:

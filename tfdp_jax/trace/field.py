@@ -18,7 +18,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from tfdp_jax.trace.checks import check_image_size, check_sigma, check_trace
+from tfdp_jax.trace.checks import check_image_size, check_positive, check_trace
 
 
 def _gaussian_1d(centres: jnp.ndarray, size: int, sigma) -> jnp.ndarray:
@@ -29,7 +29,7 @@ def _gaussian_1d(centres: jnp.ndarray, size: int, sigma) -> jnp.ndarray:
 
 def gaussian_field(uv, valid, height: int, width: int, sigma,
                    precision: jax.lax.Precision = jax.lax.Precision.HIGHEST) -> jnp.ndarray:
-    """The paper's trace-focused field F = Σ_t valid_t G_t, computed separably as Gyᵀ diag(valid) Gx.
+    """The paper's trace-focused field F = Σ_t valid_t G_t, computed as Gyᵀ diag(valid) Gx.
 
     Args:
       uv: float[T, 2] trace points (u = column, v = row; pixel centres at integers).
@@ -50,7 +50,7 @@ def gaussian_field(uv, valid, height: int, width: int, sigma,
       float32[H, W], F[v, u]. Entries are >= 0; the maximum is at most the number of valid points.
     """
     check_image_size(height, width)
-    check_sigma(sigma)
+    check_positive("sigma", sigma)
     uv = jnp.asarray(uv, jnp.float32)
     valid = jnp.asarray(valid)
     check_trace(uv, valid)
@@ -60,7 +60,7 @@ def gaussian_field(uv, valid, height: int, width: int, sigma,
 
 
 def accumulate_field(field, uv, valid, sigma) -> jnp.ndarray:
-    """Adds one trace point's Gaussian to a field: F + valid · gy ⊗ gx (an O(H·W) outer product).
+    """Adds one trace point's Gaussian to a field: F + valid · gy ⊗ gx, an O(H·W) outer product.
 
     Accumulating a trace point by point from zeros equals ``gaussian_field`` of the whole trace
     (up to float32 summation order), which is how the field is rendered online.
@@ -74,7 +74,7 @@ def accumulate_field(field, uv, valid, sigma) -> jnp.ndarray:
     Returns:
       float32[H, W].
     """
-    check_sigma(sigma)
+    check_positive("sigma", sigma)
     field = jnp.asarray(field, jnp.float32)
     uv = jnp.asarray(uv, jnp.float32)
     if field.ndim != 2:

@@ -8,7 +8,7 @@ from tfdp_jax.trace.camera import Camera
 from tfdp_jax.trace.checks import check_shape
 
 MIN_DEPTH = 1e-6
-"""A point is in front of the camera (``valid``) when its camera-frame depth exceeds this (metres)."""
+"""A point is in front of the camera (``valid``) when its depth exceeds this (metres)."""
 
 
 def project(camera: Camera, points_w: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
@@ -23,7 +23,7 @@ def project(camera: Camera, points_w: jnp.ndarray) -> tuple[jnp.ndarray, jnp.nda
     (ũ, ṽ) (divided by 1, never by ~0), so neither values nor gradients become NaN/inf.
     Points outside the image stay valid: their Gaussians still reach into the frame.
 
-    The products are exact float32 sums (no matmul, so no TF32 rounding on GPU).
+    The products are plain float32 sums (no matmul, so no TF32 rounding on GPU).
 
     Args:
       camera: the camera (unbatched; vmap over cameras if needed).

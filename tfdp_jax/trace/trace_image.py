@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from tfdp_jax.trace.checks import check_image_size, check_shape, check_trace
+from tfdp_jax.trace.checks import check_image_size, check_positive, check_shape, check_trace
 
 COORD_LIMIT = 1e4
-"""Trace coordinates are clamped to [-COORD_LIMIT, COORD_LIMIT] px so float32 distances stay finite."""
+"""Trace coordinates are clamped to ±COORD_LIMIT px so float32 distances stay finite."""
 
 
 def _segments(uv: jnp.ndarray, valid: jnp.ndarray):
     """Segment t runs from point t to point t+1 when both are valid, else it is the dot at point t.
 
-    Returns the start points p [T, 2], directions e = q - p [T, 2], the trace times at both ends
-    [T] (rank among valid points / (n_valid - 1), 0 at the first valid point, 1 at the last), and
-    whether each segment is drawn (point t valid) [T].
+    Returns the start points p [T, 2], directions e = q - p [T, 2] and the trace times at both
+    ends [T] (rank among valid points / (n_valid - 1): 0 at the first valid point, 1 at the last).
+    Segment t is drawn when point t is valid.
     """
     next_valid = jnp.concatenate([valid[1:], jnp.zeros((1,), bool)])
     next_uv = jnp.concatenate([uv[1:], uv[-1:]])
@@ -24,11 +24,11 @@ def _segments(uv: jnp.ndarray, valid: jnp.ndarray):
     span = jnp.maximum(jnp.sum(valid) - 1, 1).astype(jnp.float32)
     time_p = rank.astype(jnp.float32) / span
     time_q = jnp.where(valid & next_valid, rank + 1, rank).astype(jnp.float32) / span
-    return uv, q - uv, time_p, time_q, valid
+    return uv, q - uv, time_p, time_q
 
 
 def _closest_on_segment(x, y, p, e):
-    """The parameter s in [0, 1] of the point p + s·e closest to pixel (x, y), and its squared distance.
+    """The s in [0, 1] of the point p + s·e closest to pixel (x, y), and its squared distance.
 
     Written per coordinate (no trailing axis of 2) so that XLA fuses the whole T·H·W evaluation
     into the reduction that consumes it.
@@ -86,17 +86,16 @@ def trace_image(uv, valid, height: int, width: int, thickness=1.0,
     colors = [jnp.asarray(c, jnp.float32) for c in (color, start_color, end_color)]
     for name, c in zip(("color", "start_color", "end_color"), colors):
         check_shape(name, c, (3,))
-    if jnp.ndim(thickness) != 0 or (isinstance(thickness, (int, float)) and not thickness > 0):
-        raise ValueError(f"thickness must be a scalar > 0, got {thickness!r}")
+    check_positive("thickness", thickness)
     if uv.shape[0] == 0:
         return jnp.zeros((height, width, 3), jnp.float32)
 
-    p, e, time_p, time_q, drawn = _segments(uv, valid)
+    p, e, time_p, time_q = _segments(uv, valid)
     rows = jnp.arange(height, dtype=jnp.float32)[:, None]  # v of each pixel centre, [H, 1]
     cols = jnp.arange(width, dtype=jnp.float32)[None, :]  # u, [1, W]
 
     _, dist2 = _closest_on_segment(cols[..., None], rows[..., None], p, e)  # [H, W, T]
-    nearest = jnp.argmin(jnp.where(drawn, dist2, jnp.inf), axis=-1)  # [H, W]
+    nearest = jnp.argmin(jnp.where(valid, dist2, jnp.inf), axis=-1)  # [H, W]
 
     s, nearest_dist2 = _closest_on_segment(cols, rows, p[nearest], e[nearest])
     any_drawn = jnp.any(valid)
