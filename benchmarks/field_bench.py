@@ -5,14 +5,15 @@ For each image size S x S, trace length T and batch B it times, in microseconds 
   separable   ``gaussian_field``: Gyᵀ diag(valid) Gx, T·(H + W) exponentials and a matmul;
   accumulate  one ``accumulate_field`` step (add one point; what online inference does);
   numpy       the naive sum in vectorised NumPy float32, one frame at a time (for scale).
-Every JAX function is jitted and vmapped over the batch; the first call (compilation) is a
+Every JAX function is jitted and vmapped over the batch (the naive one maps over the batch in
+chunks of frames, ``lax.map(batch_size=...)``, so that no more than --naive-chunk-elements
+values of its T·H·W broadcast are live at once); the first call (compilation) is a
 warm-up and is excluded; each timing blocks until the result is ready and is the best (minimum)
 of several rounds, the estimate least disturbed by other work on a shared machine (the JSON also
 keeps the median and the first call's time, which includes compilation). The speed-ups are
 naive / separable and the paper's ~1.2 ms / separable.
-Naive configurations whose broadcast holds more than --naive-max-elements values (B·T·H·W,
-4 bytes each if XLA materialises them; default 5e8 on CPU, 1e8 on GPU, where XLA took minutes
-to compile the batch-256 naive sum) are skipped and shown as "skip".
+(A plain vmap of the naive sum at batch 256 took XLA minutes to compile on an H100; the chunked
+map compiles in seconds and computes the same T·H·W exponentials per frame.)
 
     python benchmarks/field_bench.py [--quick] [--json FILE]
 
@@ -98,14 +99,13 @@ def bench_config(size, points, batch, args, rng):
     point, point_valid = jax.device_put(uv[:, 0]), jax.device_put(valid[:, 0])
     row["accumulate_us"] = time_it("accumulate", lambda: step(fields, point, point_valid))
 
-    if batch * points * size * size <= args.naive_max_elements:
-        naive = jax.jit(jax.vmap(functools.partial(naive_field, height=size, width=size,
-                                                   sigma=SIGMA)))
-        row["naive_us"] = time_it("naive", lambda: naive(uv_d, valid_d))
-        row["speedup_vs_naive"] = row["naive_us"] / row["separable_us"]
-    else:
-        row["naive_us"] = None
-        row["speedup_vs_naive"] = None
+    chunk = int(max(1, min(batch, args.naive_chunk_elements // (points * size * size))))
+    frame = functools.partial(naive_field, height=size, width=size, sigma=SIGMA)
+    naive = jax.jit(lambda uv, valid: jax.lax.map(lambda a: frame(*a), (uv, valid),
+                                                  batch_size=chunk))
+    row["naive_chunk"] = chunk
+    row["naive_us"] = time_it("naive", lambda: naive(uv_d, valid_d))
+    row["speedup_vs_naive"] = row["naive_us"] / row["separable_us"]
 
     if batch == 1:
         row["numpy_us"] = time_it("numpy", lambda: numpy_field(uv[0], valid[0], size, size, SIGMA),
@@ -117,7 +117,7 @@ def bench_config(size, points, batch, args, rng):
 
 
 def format_table(rows) -> str:
-    cell = lambda x, fmt: "skip" if x is None else format(x, fmt)
+    cell = lambda x, fmt: "-" if x is None else format(x, fmt)
     lines = ["| size | T | batch | naive µs | separable µs | accumulate µs | numpy µs "
              "| naive / separable | 1.2 ms / separable |",
              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
@@ -137,10 +137,8 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[96, 128, 224])
     parser.add_argument("--points", type=int, nargs="+", default=[100, 300, 1000])
     parser.add_argument("--batches", type=int, nargs="+", default=[1, 256])
-    parser.add_argument("--naive-max-elements", type=float, default=None,
-                        help="skip naive runs whose B*T*H*W broadcast exceeds this (default 5e8 "
-                             "on CPU, 1e8 elsewhere: XLA took minutes to compile the batch-256 "
-                             "naive sum on GPU)")
+    parser.add_argument("--naive-chunk-elements", type=int, default=2**26,
+                        help="frames per naive chunk = this // (T*H*W), at least 1")
     parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--min-round-seconds", type=float, default=0.01,
                         help="short rounds: the best one is the least disturbed by other load")
@@ -148,15 +146,13 @@ def main() -> None:
     args = parser.parse_args()
     if args.quick:
         args.sizes, args.points, args.batches = [128], [100, 300], [1, 256]
-    if args.naive_max_elements is None:
-        args.naive_max_elements = 5e8 if jax.default_backend() == "cpu" else 1e8
 
     device = jax.devices()[0]
     meta = {"date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "backend": jax.default_backend(), "device": device.device_kind,
             "cpu_count": os.cpu_count(), "load_average_1min": os.getloadavg()[0],
             "jax": jax.__version__, "sigma": SIGMA,
-            "paper_field_us": PAPER_FIELD_US, "naive_max_elements": args.naive_max_elements,
+            "paper_field_us": PAPER_FIELD_US, "naive_chunk_elements": args.naive_chunk_elements,
             "rounds": args.rounds,
             "unit": "microseconds per frame; *_us best of rounds, *_median_us median"}
     print(f"# field_bench {meta['date_utc']} on {meta['backend']} ({meta['device']}, "

@@ -1,0 +1,124 @@
+"""Latency of one action chunk at batch 1: observation in, actions out, as on the robot.
+
+For each variant (dp, tfdp), sampler (DDPM-100, DDIM-10) and dtype (float32, bfloat16) it times
+one jitted ``Runner.step`` that re-plans: the online trace update (projection, ``accumulate_field``,
+the painted trace and the focused global image; tfdp only renders them), the observation window,
+the encoders and the sampler's denoising loop. The policy has the paper's networks (ResNet-18-GN
+per stream, UNet (512, 1024, 2048)) with random weights: latency does not depend on their values.
+It also times the trace update alone (``Runner.frame``), the paper's "field rendering" share.
+
+    python benchmarks/infer_bench.py [--variants dp tfdp] [--samplers ddpm ddim]
+        [--dtypes float32 bfloat16] [--image-size 128] [--json FILE]
+
+The same command runs on CPU and GPU. It prints milliseconds per chunk and tfdp's overhead
+over dp for the same sampler and dtype (the paper: dp ~0.31 s per chunk on an RTX 5080, tfdp +6.4 %).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from timing import compile_seconds, run_meta, time_call  # noqa: E402
+
+from tfdp_jax.policy import PAPER, Normalizer, Policy, Runner  # noqa: E402
+from tfdp_jax.trace import Camera  # noqa: E402
+
+SAMPLERS = {"ddpm": ("ddpm", None), "ddim": ("ddim", 10)}
+"""Name -> (kind, inference steps): DDPM-100 and DDIM-10 as the paper."""
+
+EPISODE_STEPS = 300
+"""Trace buffer length: a 30 s episode at 10 Hz."""
+
+
+def make_runner(variant: str, sampler: str, dtype: str, image_size: int) -> tuple[Runner, Camera]:
+    kind, steps = SAMPLERS[sampler]
+    config = dataclasses.replace(PAPER, variant=variant, sampler=kind, num_inference_steps=steps,
+                                 dtype=dtype, image_size=image_size)
+    normalizer = Normalizer.fit(np.array([[0.3, -0.3, 0.0, 0.0], [0.7, 0.3, 0.4, 1.0]]),
+                                np.array([[0.3, -0.3, 0.0], [0.7, 0.3, 0.4]]))
+    policy = Policy(normalizer=normalizer, config=config, action_dim=4)
+    camera = Camera.look_at(eye=(0.5, 0.0, 1.2), target=(0.5, 0.0, 0.0), up=(1.0, 0.0, 0.0),
+                            fovy_deg=60.0, height=image_size, width=image_size)
+    return Runner(policy=policy, params=policy.init(jax.random.key(0))), camera
+
+
+def observation(image_size: int, rng: jax.Array) -> dict:
+    keys = jax.random.split(rng, 4)
+    obs = {name: jax.random.randint(k, (image_size, image_size, 3), 0, 256, jnp.int32).astype(jnp.uint8)
+           for name, k in zip(("global", "side", "wrist"), keys)}
+    obs["ee_pos"] = jnp.array([0.5, 0.05, 0.2], jnp.float32) + 0.01 * jax.random.normal(keys[3], (3,))
+    return obs
+
+
+def bench(variant: str, sampler: str, dtype: str, args) -> dict:
+    runner, camera = make_runner(variant, sampler, dtype, args.image_size)
+    state = runner.init(camera, EPISODE_STEPS)
+    # A state mid-episode (100 trace points) that re-plans at its next step.
+    obs = observation(args.image_size, jax.random.key(1))
+    warm = jax.jit(lambda r, s, o: r.frame(s, o)[1])
+    for _ in range(100):
+        state = warm(runner, state, obs)
+    state = state.replace(step=jnp.zeros((), jnp.int32))
+    step = jax.jit(lambda r, s, o, k: r.step(s, o, k)[0])
+    frame = jax.jit(lambda r, s, o: r.frame(s, o)[0])
+    rng = jax.random.key(2)
+    row = {"variant": variant, "sampler": sampler, "dtype": dtype, "image_size": args.image_size}
+    row["compile_s"] = compile_seconds(lambda: step(runner, state, obs, rng))
+    row["chunk_ms"] = 1e3 * time_call(lambda: step(runner, state, obs, rng), args.rounds)["median"]
+    compile_seconds(lambda: frame(runner, state, obs))
+    row["trace_update_ms"] = 1e3 * time_call(lambda: frame(runner, state, obs), args.rounds)["median"]
+    return row
+
+
+def format_table(rows: list[dict]) -> str:
+    dp = {(r["sampler"], r["dtype"]): r["chunk_ms"] for r in rows if r["variant"] == "dp"}
+    lines = ["| variant | sampler | dtype | chunk ms | trace update ms | vs dp | compile s |",
+             "|---|---|---|---:|---:|---:|---:|"]
+    for r in rows:
+        base = dp.get((r["sampler"], r["dtype"]))
+        overhead = f"{100 * (r['chunk_ms'] / base - 1):+.1f} %" if base and r["variant"] != "dp" else ""
+        lines.append(f"| {r['variant']} | {r['sampler']} | {r['dtype']} | {r['chunk_ms']:.2f} "
+                     f"| {r['trace_update_ms']:.3f} | {overhead} | {r['compile_s']:.1f} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--variants", nargs="+", default=["dp", "tfdp"],
+                        choices=["dp", "dp_histact", "tfdp_trace", "tfdp"])
+    parser.add_argument("--samplers", nargs="+", default=list(SAMPLERS), choices=list(SAMPLERS))
+    parser.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"],
+                        choices=["float32", "bfloat16"])
+    parser.add_argument("--image-size", type=int, default=128)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    args = parser.parse_args()
+
+    meta = run_meta(benchmark="infer_bench", batch=1, trace_points=100,
+                    unit="milliseconds per action chunk (median of rounds)")
+    print(f"# infer_bench {meta['date_utc']} on {meta['backend']} ({meta['device']}), "
+          f"jax {meta['jax']}, {args.image_size}x{args.image_size}, batch 1", flush=True)
+    rows = []
+    for dtype in args.dtypes:
+        for sampler in args.samplers:
+            for variant in args.variants:
+                rows.append(bench(variant, sampler, dtype, args))
+                print(format_table(rows[-1:]).splitlines()[-1], flush=True)
+    print()
+    print(format_table(rows))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"meta": meta, "rows": rows}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

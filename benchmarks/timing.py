@@ -1,0 +1,50 @@
+"""Wall-clock timing of jitted calls, and the header every benchmark's JSON carries."""
+
+from __future__ import annotations
+
+import datetime
+import os
+import statistics
+import time
+from typing import Callable
+
+import jax
+
+
+def time_call(call: Callable[[], object], rounds: int = 5, min_round_seconds: float = 0.2) -> dict:
+    """Times ``call()`` (already compiled) in ``rounds`` rounds of enough calls to last a while.
+
+    Each round runs the call back to back and blocks on the last result, so asynchronous
+    dispatch is included once per round, not once per call. Returns seconds per call:
+    ``best`` (min over rounds), ``median`` and the raw ``rounds``.
+    """
+    start = time.perf_counter()
+    jax.block_until_ready(call())
+    once = time.perf_counter() - start
+    calls = max(1, int(min_round_seconds / max(once, 1e-9)))
+    seconds = []
+    for _ in range(rounds):
+        start = time.perf_counter()
+        for _ in range(calls):
+            out = call()
+        jax.block_until_ready(out)
+        seconds.append((time.perf_counter() - start) / calls)
+    return {"best": min(seconds), "median": statistics.median(seconds), "rounds": seconds}
+
+
+def compile_seconds(call: Callable[[], object]) -> float:
+    """Seconds of the first (compiling) call."""
+    start = time.perf_counter()
+    jax.block_until_ready(call())
+    return time.perf_counter() - start
+
+
+def run_meta(**extra) -> dict:
+    """Date, backend, device name, CPU count, load and JAX version of this run."""
+    device = jax.devices()[0]
+    return {
+        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "backend": jax.default_backend(), "device": device.device_kind,
+        "device_count": jax.device_count(), "cpu_count": os.cpu_count(),
+        "load_average_1min": os.getloadavg()[0], "jax": jax.__version__, **extra,
+    }
