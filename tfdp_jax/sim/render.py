@@ -15,14 +15,15 @@ The image is then
 
 with n the geom's outward surface normal at the hit, turned to face the camera (two-sided
 lighting: a camera inside a geom sees lit walls). Normals are analytic, from the hit point in the
-geom's frame: exact, one gather per pixel, and free of the silhouette artefacts of depth finite
-differences.
+geom's frame: exact, cheap, and free of the silhouette artefacts of depth finite differences.
 
 Why not ``vmap(mjx.ray)`` over pixels: it intersects each ray with every geom through gathers and
 a concatenated argmin, which XLA cannot fuse; on a 30-geom scene it was 2-5x slower on CPU than
 the caster here (``benchmarks/render_bench.py`` measures both). Here every geom is intersected
-with all pixels by closed-form, purely elementwise arithmetic (one Python-unrolled pass per geom,
-a running nearest hit), which XLA fuses into one loop over pixels on CPU and one kernel on GPU.
+with all pixels by closed-form, purely elementwise arithmetic (one Python-unrolled pass per geom
+keeping a running nearest hit and its Lambert term, the light being turned into each geom's frame
+so that normals never leave it), which XLA fuses into one loop over pixels on CPU and one kernel
+on GPU: there are no per-pixel gathers.
 The semantics follow ``mjx.ray`` (planes are hit from their front side only and clipped to their
 size when it is positive; a ray starting inside a solid hits its wall from inside), and cylinders
 are drawn too. Meshes and height fields are not supported: hide them with ``geomgroup`` or
@@ -37,6 +38,7 @@ a model vmapped over randomised ``geom_rgba`` / ``mat_rgba`` renders each env in
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -196,6 +198,55 @@ def _hit_box(size, o, d):
     return jnp.where((near <= far) & (far >= 0), s, jnp.inf)
 
 
+# --- Outward normals (unnormalised) at a local surface point p = (px, py, pz) -----------------
+
+
+def _normal_plane(size, p):
+    """e_z."""
+    return 0.0, 0.0, 1.0
+
+
+def _normal_sphere(size, p):
+    """p."""
+    return p
+
+
+def _normal_ellipsoid(size, p):
+    """p_i / a_i² (the gradient of Σ (p_i / a_i)²)."""
+    return tuple(p[i] / size[i] ** 2 for i in range(3))
+
+
+def _normal_capsule(size, p):
+    """p minus its nearest point (0, 0, clip(p_z, -h, h)) on the axis segment."""
+    return p[0], p[1], p[2] - jnp.clip(p[2], -size[1], size[1])
+
+
+def _normal_cylinder(size, p):
+    """sign(p_z) e_z on a cap, (p_x, p_y, 0) on the side: whichever of |p_z| / h and
+    sqrt(p_x² + p_y²) / r is larger."""
+    on_cap = jnp.abs(p[2]) / size[1] > jnp.sqrt(p[0] ** 2 + p[1] ** 2) / size[0]
+    return (jnp.where(on_cap, 0.0, p[0]), jnp.where(on_cap, 0.0, p[1]),
+            jnp.where(on_cap, jnp.sign(p[2]), 0.0))
+
+
+def _normal_box(size, p):
+    """sign(p_i) e_i on the face i = argmax_i |p_i| / a_i."""
+    ratio = [jnp.abs(p[i]) / size[i] for i in range(3)]
+    on_x = (ratio[0] >= ratio[1]) & (ratio[0] >= ratio[2])
+    on_y = ~on_x & (ratio[1] >= ratio[2])
+    on_z = ~on_x & ~on_y
+    return tuple(jnp.where(on, jnp.sign(p[i]), 0.0) for i, on in enumerate((on_x, on_y, on_z)))
+
+
+_NORMAL = {
+    mjx.GeomType.PLANE: _normal_plane,
+    mjx.GeomType.SPHERE: _normal_sphere,
+    mjx.GeomType.CAPSULE: _normal_capsule,
+    mjx.GeomType.ELLIPSOID: _normal_ellipsoid,
+    mjx.GeomType.CYLINDER: _normal_cylinder,
+    mjx.GeomType.BOX: _normal_box,
+}
+
 _HIT = {
     mjx.GeomType.PLANE: _hit_plane,
     mjx.GeomType.SPHERE: _hit_sphere,
@@ -239,76 +290,61 @@ def geom_colours(model: mjx.Model) -> jnp.ndarray:
     return jnp.where((has_material & is_default)[:, None], material_rgba, model.geom_rgba)
 
 
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
 def cast_rays(model: mjx.Model, data: mjx.Data, origin: jnp.ndarray, directions: jnp.ndarray,
-              geoms: np.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Nearest hit of rays o + s d, s >= 0, among ``geoms`` (a static array of geom ids).
+              geoms: np.ndarray, to_light: np.ndarray, max_depth: float
+              ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """Nearest hit of rays o + s d, 0 <= s < max_depth, among ``geoms`` (static geom ids).
 
     Each geom i with pose (X_i, x_i) sees the ray in its frame, o_i = X_iᵀ (o - x_i),
-    d_i = X_iᵀ d, and is intersected in closed form; the running minimum over geoms keeps the
-    nearest. Geoms of alpha 0 are skipped.
+    d_i = X_iᵀ d, and the light direction l_i = X_iᵀ l; it is intersected in closed form, and at
+    the local hit p = o_i + s d_i its normal n (turned so that n . d_i <= 0) gives the Lambert
+    term max(0, n . l_i) / |n|. A running minimum over geoms keeps the nearest hit. Geoms of
+    alpha 0 are skipped.
 
     Args:
-      origin: float32[3], shared by all rays; directions: float32[P, 3].
+      origin: float32[3], shared by all rays; directions: float32[P, 3]; to_light: (3,) unit
+        vector towards the light (world); max_depth: the rays' length.
 
     Returns:
-      s: float32[P] ray parameter of the hit (+inf if none); geom_id: int32[P] (-1 if none).
+      s: float32[P] ray parameter of the hit (max_depth if none); geom_id: int32[P] (-1 if none);
+      lambert: float32[P] the Lambert term of the hit (0 if none).
     """
     alpha = geom_colours(model)[:, 3]
     d_world = (directions[:, 0], directions[:, 1], directions[:, 2])
-    nearest = jnp.full(directions.shape[:1], jnp.inf, jnp.float32)
-    nearest_id = jnp.full(directions.shape[:1], -1, jnp.int32)
-    for i in geoms:
-        X, x = data.geom_xmat[i], data.geom_xpos[i]
-        o = jnp.sum(X * (origin - x)[:, None], axis=0)
-        d = tuple(X[0, k] * d_world[0] + X[1, k] * d_world[1] + X[2, k] * d_world[2]
-                  for k in range(3))
-        s = _HIT[int(model.geom_type[i])](model.geom_size[i], (o[0], o[1], o[2]), d)
-        closer = (s < nearest) & (alpha[i] > 0)
-        nearest = jnp.where(closer, s, nearest)
-        nearest_id = jnp.where(closer, jnp.int32(i), nearest_id)
-    return nearest, nearest_id
+    hits = (jnp.full(directions.shape[:1], max_depth, jnp.float32),
+            jnp.full(directions.shape[:1], -1, jnp.int32),
+            jnp.zeros(directions.shape[:1], jnp.float32))
 
+    def nearer(geom_type, hits, geom):
+        nearest, nearest_id, nearest_lambert = hits
+        X, x, size, visible, geom_id = geom
+        o = tuple(jnp.sum(X[:, k] * (origin - x)) for k in range(3))
+        d = tuple(_dot((X[0, k], X[1, k], X[2, k]), d_world) for k in range(3))
+        light = tuple(_dot((X[0, k], X[1, k], X[2, k]), to_light) for k in range(3))
+        s = _HIT[geom_type](size, o, d)
+        closer = (s < nearest) & visible
+        s_hit = jnp.where(closer, s, 0.0)  # keeps misses (s = inf) out of the arithmetic
+        n = _NORMAL[geom_type](jnp.where(size > 0, size, 1.0),
+                               tuple(o[k] + s_hit * d[k] for k in range(3)))
+        facing = jnp.where(_dot(n, d) > 0, -1.0, 1.0)
+        length = jnp.sqrt(jnp.maximum(_dot(n, n), _TINY))
+        lambert = jnp.maximum(facing * _dot(n, light) / length, 0.0)
+        return (jnp.where(closer, s, nearest), jnp.where(closer, geom_id, nearest_id),
+                jnp.where(closer, lambert, nearest_lambert)), None
 
-def _local_normal(geom_type: jnp.ndarray, size: jnp.ndarray, p: jnp.ndarray) -> jnp.ndarray:
-    """Outward normal (unnormalised) of a primitive at the local surface point ``p`` (3,).
-
-    plane: e_z; sphere: p; capsule (radius r, half-length h along z): p - (0, 0, clip(p_z, -h, h));
-    ellipsoid (semi-axes a): p / a²; box (half-sizes a): sign(p_i) e_i on the face
-    i = argmax |p_i| / a_i; cylinder: (p_x, p_y, 0) on the side, sign(p_z) e_z on a cap, whichever
-    of sqrt(p_x² + p_y²) / r and |p_z| / h is larger.
-    """
-    size = jnp.where(size > 0, size, 1.0)  # unused sizes of other types are 0: keep rows finite
-    e_z = jnp.array([0.0, 0.0, 1.0])
-    capsule = p - e_z * jnp.clip(p[2], -size[1], size[1])
-    ellipsoid = p / jnp.square(size)
-    face = jnp.argmax(jnp.abs(p) / size)
-    box = jnp.where(jnp.arange(3) == face, jnp.sign(p[face]), 0.0)
-    on_cap = jnp.abs(p[2]) / size[1] > jnp.sqrt(p[0] ** 2 + p[1] ** 2) / size[0]
-    cylinder = jnp.where(on_cap, jnp.sign(p[2]) * e_z, p * jnp.array([1.0, 1.0, 0.0]))
-    normals = jnp.stack([e_z, p, capsule, ellipsoid, cylinder, box])
-    index = jnp.select(
-        [geom_type == mjx.GeomType.SPHERE, geom_type == mjx.GeomType.CAPSULE,
-         geom_type == mjx.GeomType.ELLIPSOID, geom_type == mjx.GeomType.CYLINDER,
-         geom_type == mjx.GeomType.BOX], jnp.arange(1, 6), 0)
-    return normals[index]
-
-
-def surface_normal(model: mjx.Model, data: mjx.Data, geom_id: jnp.ndarray, point: jnp.ndarray,
-                   direction: jnp.ndarray) -> jnp.ndarray:
-    """World-frame unit normal at the hit ``point`` (3,) on geom ``geom_id``, facing the ray.
-
-    The point is mapped to the geom frame, p = Xᵀ (point - x), the primitive's analytic normal
-    is taken there and rotated back, n = X n_local; n is flipped when n . direction > 0. Misses
-    (and the degenerate zero normal) get n = -direction / |direction|.
-    """
-    safe_id = jnp.maximum(geom_id, 0)
-    X, x = data.geom_xmat[safe_id], data.geom_xpos[safe_id]
-    p_local = jnp.sum(X * (point - x)[:, None], axis=0)
-    geom_type = jnp.asarray(model.geom_type)[safe_id]
-    n = jnp.sum(X * _local_normal(geom_type, model.geom_size[safe_id], p_local), axis=-1)
-    n = jnp.where((geom_id >= 0) & (jnp.sum(n * n) > 0), n, -direction)
-    n = jnp.where(jnp.dot(n, direction) > 0, -n, n)
-    return n / jnp.linalg.norm(n)
+    # One scan per geom type: the carry is materialised between geoms, which keeps XLA from
+    # fusing (and so recomputing) the whole chain of earlier geoms into every consumer.
+    types = np.asarray(model.geom_type)[geoms]
+    for geom_type in np.unique(types):
+        ids = geoms[types == geom_type]
+        per_geom = (data.geom_xmat[ids], data.geom_xpos[ids], model.geom_size[ids],
+                    alpha[ids] > 0, jnp.asarray(ids, jnp.int32))
+        hits, _ = jax.lax.scan(functools.partial(nearer, int(geom_type)), hits, per_geom)
+    return hits
 
 
 def _check_inputs(model: mjx.Model, data: mjx.Data, camera: Camera) -> None:
@@ -335,20 +371,14 @@ def render(model: mjx.Model, data: mjx.Data, camera: Camera,
     """
     _check_inputs(model, data, camera)
     geoms = visible_geoms(model, options)
-    origin, directions = camera_rays(camera)
-    flat = directions.reshape(-1, 3)
-    dist, geom_id = cast_rays(model, data, origin, flat, geoms)
-    hit = dist <= options.max_depth
-    depth = jnp.where(hit, dist, options.max_depth).astype(jnp.float32)
-    geom_id = jnp.where(hit, geom_id, -1)
-
-    points = origin + depth[:, None] * flat
-    normals = jax.vmap(surface_normal, in_axes=(None, None, 0, 0, 0))(
-        model, data, geom_id, points, flat)
     to_light = -np.asarray(options.light_dir, np.float32) / np.linalg.norm(options.light_dir)
-    shade = options.ambient + options.diffuse * jnp.maximum(jnp.sum(normals * to_light, -1), 0.0)
+    origin, directions = camera_rays(camera)
+    depth, geom_id, lambert = cast_rays(model, data, origin, directions.reshape(-1, 3), geoms,
+                                        to_light, options.max_depth)
+    shade = options.ambient + options.diffuse * lambert
     colour = geom_colours(model)[jnp.maximum(geom_id, 0), :3] * shade[:, None]
-    colour = jnp.where(hit[:, None], colour, jnp.asarray(options.background, jnp.float32))
+    colour = jnp.where((geom_id >= 0)[:, None], colour,
+                       jnp.asarray(options.background, jnp.float32))
     rgb = jnp.round(jnp.clip(colour, 0.0, 1.0) * 255.0).astype(jnp.uint8)
 
     shape = (camera.height, camera.width)
