@@ -331,6 +331,18 @@ def test_degenerate_views_stay_finite(scene, batched):
     assert rgb.dtype == np.uint8 and np.all(rgb[1] == to_uint8(np.array(RenderOptions().background)))
 
 
+def test_axis_parallel_rays_hit_flat_tops_exactly(scene, batched):
+    """Straight down through the centre of an odd-sized image: d = (0, 0, -1) exactly."""
+    cameras = [Camera.look_at(np.array([x, y, 1.0]), np.array([x, y, 0.0]), (0.0, 1.0, 0.0),
+                              30.0, 9, 9) for x, y in ((0.3, 0.0), (-0.3, 0.3))]
+    datas = jax.tree.map(lambda x: jnp.stack([x, x]), scene["data"])
+    cameras = jax.tree.map(lambda *x: jnp.stack(x), *cameras)
+    rgb, depth, geom_id = (np.asarray(x) for x in batched(scene["mx"], datas, cameras))
+    assert np.all(np.isfinite(depth))
+    assert geom_id[0, 4, 4] == scene["ids"]["box"] and geom_id[1, 4, 4] == scene["ids"]["cylinder"]
+    np.testing.assert_allclose(depth[:, 4, 4], [1.0 - 0.12, 1.0 - 0.1], rtol=1e-6)
+
+
 def test_agrees_with_mjx_ray(scene, rendered):
     """MuJoCo's own ray caster (which skips cylinders: hidden here) finds the same hits."""
     groups = (1, 1, 1, 0, 1, 1)

@@ -10,7 +10,7 @@ parameter *is* the depth, and ``tfdp_jax.trace.project`` of the hit point gives 
 The image is then
 
     rgb      = albedo(geom) * (ambient + diffuse * max(0, n . l)),   l = -light_dir / |light_dir|,
-    depth    = s                  (max_depth where nothing is hit within max_depth),
+    depth    = s                  (max_depth where nothing is hit at s < max_depth),
     geom_id  = the nearest hit geom (-1 where nothing is hit),
 
 with n the geom's outward surface normal at the hit, turned to face the camera (two-sided
@@ -18,12 +18,14 @@ lighting: a camera inside a geom sees lit walls). Normals are analytic, from the
 geom's frame: exact, cheap, and free of the silhouette artefacts of depth finite differences.
 
 Why not ``vmap(mjx.ray)`` over pixels: it intersects each ray with every geom through gathers and
-a concatenated argmin, which XLA cannot fuse; on a 30-geom scene it was 2-5x slower on CPU than
-the caster here (``benchmarks/render_bench.py`` measures both). Here every geom is intersected
-with all pixels by closed-form, purely elementwise arithmetic (one Python-unrolled pass per geom
-keeping a running nearest hit and its Lambert term, the light being turned into each geom's frame
-so that normals never leave it), which XLA fuses into one loop over pixels on CPU and one kernel
-on GPU: there are no per-pixel gathers.
+a concatenated argmin that XLA cannot fuse, and it gives no normals; on a 30-geom scene on CPU it
+was 4-6x slower than this renderer while doing less (``benchmarks/render_bench.py`` measures
+both). Here each geom is intersected with all pixels at once by closed-form, purely elementwise
+arithmetic that also yields the Lambert term (the light is turned into the geom's frame, so
+normals never leave it), and a running nearest hit is carried over the geoms by one ``lax.scan``
+per geom type. Each scan step fuses into one loop over pixels, with no per-pixel gathers; the scan's carry also stops XLA from fusing the whole chain of geoms into every consumer
+and recomputing it, which made a Python-unrolled loop several times slower.
+
 The semantics follow ``mjx.ray`` (planes are hit from their front side only and clipped to their
 size when it is positive; a ray starting inside a solid hits its wall from inside), and cylinders
 are drawn too. Meshes and height fields are not supported: hide them with ``geomgroup`` or
