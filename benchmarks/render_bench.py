@@ -8,8 +8,8 @@ For each image size and batch B it times one jitted call that renders B envs (vm
 batch of MJX data, each env seen from its own camera) and reports images per second and
 milliseconds per call (wall time, median), the CPU time per image (all threads of this process,
 which other load on a shared machine disturbs less) and the first call's time (compile + run).
-As a baseline it times
-``vmap(mjx.ray)`` over the same pixels, which gives depth and geom id only (no shading).
+As a baseline it times ``vmap(mjx.ray)`` over the same pixels (method ``mjx_ray``: depth and
+geom id only, no shading).
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def mjx_ray_baseline(model, data, camera):
     return dist.reshape(shape), geom_id.reshape(shape)
 
 
-METHODS = {"render": render, "vmap(mjx.ray)": mjx_ray_baseline}
+METHODS = {"render": render, "mjx_ray": mjx_ray_baseline}
 
 
 def time_call(fn, *args, repeats: int) -> dict:
@@ -92,7 +92,7 @@ def time_call(fn, *args, repeats: int) -> dict:
     return dict(first_call_s=first, wall_s=float(np.median(wall)), cpu_s=float(np.median(cpu)))
 
 
-def bench(sizes, batches, repeats):
+def bench(sizes, batches, repeats, methods):
     m = mujoco.MjModel.from_xml_string(tabletop_xml())
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
@@ -106,7 +106,8 @@ def bench(sizes, batches, repeats):
                 eye, jnp.array([0.45, 0.0, 0.25]), jnp.array([0.0, 0.0, 1.0]), 55.0, size, size)
             )(jnp.asarray(eyes, jnp.float32))
             datas = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), data)
-            for method, fn in METHODS.items():
+            for method in methods:
+                fn = METHODS[method]
                 t = time_call(jax.jit(jax.vmap(fn, in_axes=(None, 0, 0))),
                               model, datas, cameras, repeats=repeats)
                 rows.append(dict(method=method, size=size, batch=batch,
@@ -124,10 +125,13 @@ def main():
     parser.add_argument("--sizes", default="64,128", help="square image sizes, comma-separated")
     parser.add_argument("--batches", default="1,16", help="env batch sizes, comma-separated")
     parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--methods", default=",".join(METHODS),
+                        help=f"comma-separated subset of {', '.join(METHODS)}")
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args()
     report = bench([int(s) for s in args.sizes.split(",")],
-                   [int(b) for b in args.batches.split(",")], args.repeats)
+                   [int(b) for b in args.batches.split(",")], args.repeats,
+                   args.methods.split(","))
     print(f"render_bench: {report['ngeom']} geoms, {report['backend']} ({report['device']}), "
           f"load average {report['load_average'][0]:.1f}")
     print(f"{'method':>14} {'size':>5} {'batch':>6} {'ms/call':>9} {'images/s':>9} "
