@@ -44,6 +44,7 @@ SIZE = 48
 SPHERE_CENTRE, SPHERE_RADIUS = np.array([-0.3, 0.0, 0.1]), 0.1
 FLOOR_HALF = 1.0
 FLOOR_AND_SPHERE_ONLY = (1, 1, 0, 0, 0, 0)
+UNSHADED = RenderOptions(ambient=1.0, diffuse=0.0, background=(0.0, 0.2, 1.0))
 LAMBERT = RenderOptions(light_dir=(1.0, 0.0, -2.0), ambient=0.2, diffuse=0.7,
                         geomgroup=FLOOR_AND_SPHERE_ONLY)
 
@@ -269,7 +270,7 @@ def test_capsule_and_cylinder_match_sphere_tracing(scene, name, sdf, group, eye,
 
 def test_colours_follow_mujocos_material_rule(scene, rendered):
     """Material rgba unless the geom sets its own; plain rgba without material; background."""
-    options = RenderOptions(ambient=1.0, diffuse=0.0, background=(0.0, 0.2, 1.0))
+    options = UNSHADED
     rgb, _, geom_id = rendered(options)
     expected = {"floor": (0.8, 0.8, 0.8), "box": (0.9, 0.1, 0.1), "capsule": (0.1, 0.1, 0.9),
                 "sphere": (0.1, 0.8, 0.1)}
@@ -315,6 +316,23 @@ def test_vmap_over_data_and_cameras_equals_single_renders(scene, rendered, batch
             np.testing.assert_array_equal(batch_out[i], np.asarray(single_out))
     np.testing.assert_array_equal(outs[0][0], rendered()[0])
     assert not np.array_equal(outs[2][0], outs[2][1])
+
+
+def test_vmap_over_randomised_colours(scene, rendered):
+    """A model batched over geom_rgba (visual disturbances) renders each env in its colours."""
+    flat = UNSHADED
+    axes = jax.tree.map(lambda _: None, scene["mx"]).replace(geom_rgba=0)
+    floor = scene["ids"]["floor"]
+    rgba = np.stack([scene["m"].geom_rgba] * 2)
+    rgba[1, floor] = (0.2, 0.4, 0.6, 1.0)
+    models = scene["mx"].replace(geom_rgba=jnp.asarray(rgba))
+    colours = jax.jit(jax.vmap(lambda m: render(m, scene["data"], scene["camera"], flat)[0],
+                               in_axes=(axes,)))(models)
+    colours = np.asarray(colours)
+    np.testing.assert_array_equal(colours[0], rendered(flat)[0])
+    on_floor = rendered(flat)[2] == floor
+    np.testing.assert_array_equal(colours[1][on_floor][0], to_uint8(np.array([0.2, 0.4, 0.6])))
+    np.testing.assert_array_equal(colours[1][~on_floor], colours[0][~on_floor])
 
 
 def test_degenerate_views_stay_finite(scene, batched):
