@@ -1,9 +1,10 @@
-"""The renderer against independent NumPy ray geometry on a tiny scene (plane, box, sphere, capsule).
+"""The renderer against independent references on a tiny scene of every supported geom type.
 
 The references build each pixel's ray from K⁻¹ and T_cw with NumPy (float64) and intersect it with
-the analytic plane and sphere, so depth, geom ids, normals (through the shading) and the agreement
-with ``trace.project`` are checked against geometry, not against the renderer's own output.
-"""
+the analytic plane and sphere, march it along the signed distance of a capsule and a cylinder
+(sphere tracing; normals from the distance's gradient), or cast it with MuJoCo's own ``mjx.ray``;
+depth, geom ids, normals (through the shading) and the agreement with ``trace.project`` are so
+checked against geometry, not against the renderer's own output."""
 
 import dataclasses
 
