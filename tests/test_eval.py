@@ -1,0 +1,245 @@
+"""Closed-loop evaluation: one compiled call, seeds independent of their batch, the scripted expert
+succeeding through the same loop, results.json consistent with the per-seed outcomes, figures.
+
+References: the sim's own success logic (the expert), single-seed rollouts, hand-built outcomes,
+and a NumPy pinhole projection for the video's trace panel.
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+
+from experiments.evaluate import parse_seeds, run_evaluation, summary_line, with_sampler
+from tfdp_jax.eval import (Rollouts, compile_evaluation, episode_keys, failure_of, make_rollout,
+                           plot_trajectories, summary, trace_view_frames, write_video)
+from tfdp_jax.policy import SMOKE, Normalizer, Policy, Runner
+from tfdp_jax.sim import MAX_EVENTS, make_env
+from tfdp_jax.sim import expert as expert_lib
+from tfdp_jax.trace import Camera
+
+SHORT_STEPS = 8  # two re-plans of the smoke policy's 4-action chunks
+LOW, HIGH = np.array([0.35, -0.15, 0.05, 0.0], np.float32), np.array([0.65, 0.15, 0.3, 1.0], np.float32)
+
+
+@pytest.fixture(scope="module")
+def short_env():
+    return make_env("keyboard", image_size=SMOKE.image_size, max_steps=SHORT_STEPS)
+
+
+@pytest.fixture(scope="module")
+def runner():
+    normalizer = Normalizer(action_low=LOW, action_high=HIGH, ee_pos_low=LOW[:3], ee_pos_high=HIGH[:3])
+    policy = Policy(normalizer=normalizer, config=SMOKE, action_dim=4)
+    return Runner(policy, policy.init(jax.random.PRNGKey(0)))
+
+
+@pytest.fixture(scope="module")
+def pair(short_env, runner):
+    """The smoke policy's rollouts of seeds (3, 11) in one compiled call."""
+    evaluation = compile_evaluation(short_env, runner, 2)
+    return evaluation, evaluation(runner, [3, 11], sampler_rng_seed=5)
+
+
+def _cond_branches_with(jaxpr, primitive: str) -> int:
+    """How many ``cond`` equations (anywhere in ``jaxpr``) have a branch that uses ``primitive``."""
+    def uses(j):
+        return any(e.primitive.name == primitive or any(uses(s) for s in _subjaxprs(e)) for e in j.eqns)
+
+    def count(j):
+        n = 0
+        for e in j.eqns:
+            if e.primitive.name == "cond" and any(uses(b.jaxpr) for b in e.params["branches"]):
+                n += 1
+            n += sum(count(s) for s in _subjaxprs(e))
+        return n
+
+    return count(jaxpr)
+
+
+def _subjaxprs(eqn):
+    for value in eqn.params.values():
+        for v in value if isinstance(value, (tuple, list)) else (value,):
+            if isinstance(v, jax.extend.core.ClosedJaxpr):
+                yield v.jaxpr
+            elif isinstance(v, jax.extend.core.Jaxpr):
+                yield v
+
+
+def test_the_evaluation_is_one_compiled_call_that_replans_in_a_branch(short_env, runner, pair):
+    evaluation, rollouts = pair
+    assert isinstance(evaluation.compiled, jax.stages.Compiled) and evaluation.compile_seconds > 0
+    assert rollouts.run_seconds > 0 and rollouts.compile_seconds == evaluation.compile_seconds
+    assert rollouts.tcp_path.shape == (2, SHORT_STEPS, 3) and rollouts.actions.shape == (2, SHORT_STEPS, 4)
+    assert rollouts.events.shape == (2, MAX_EVENTS) and rollouts.frames is None
+    # the policy (its convolutions) sits in a lax.cond branch, not in a select run every step
+    jaxpr = jax.make_jaxpr(make_rollout(short_env))(runner, jnp.zeros((2,), jnp.int32), jnp.int32(0))
+    assert _cond_branches_with(jaxpr.jaxpr, "conv_general_dilated") >= 1
+    with pytest.raises(ValueError, match=r"seeds must have shape \(2,\)"):
+        evaluation(runner, [1, 2, 3])
+
+
+def test_vmapped_seeds_equal_their_single_seed_rollouts(short_env, runner, pair):
+    _, rollouts = pair
+    single = compile_evaluation(short_env, runner, 1)
+    for i, seed in enumerate([3, 11]):
+        alone = single(runner, [seed], sampler_rng_seed=5)
+        for name in ("success", "failed", "stage", "events", "event_count", "steps"):
+            np.testing.assert_array_equal(getattr(alone, name)[0], getattr(rollouts, name)[i], err_msg=name)
+        np.testing.assert_allclose(alone.tcp_path[0], rollouts.tcp_path[i], atol=1e-5)
+        np.testing.assert_allclose(alone.actions[0], rollouts.actions[i], atol=1e-5)
+    # the episodes differ (different keyboard poses and sampler noise), and actions stay in range
+    assert not np.allclose(rollouts.actions[0], rollouts.actions[1])
+    assert np.all(rollouts.actions >= LOW - 1e-4) and np.all(rollouts.actions <= HIGH + 1e-4)
+    # a random policy does not finish the task in 8 steps: the time limit ends it
+    assert not rollouts.success.any() and rollouts.failed.all()
+
+
+@struct.dataclass
+class ExpertState:
+    actions: jax.Array
+    step: jax.Array
+
+
+EXPERT_STATE_AXES = ExpertState(actions=0, step=None)
+
+
+@struct.dataclass
+class ExpertRunner:
+    """The scripted expert behind the runner's interface, with the same chunked re-planning:
+    every ``n`` steps it reads the next n actions off its episode's plan."""
+
+    plan: expert_lib.Plan
+    n: int = struct.field(pytree_node=False, default=4)
+
+    def init(self, camera, max_trace_len):
+        return ExpertState(actions=jnp.zeros((self.n, 4), jnp.float32), step=jnp.zeros((), jnp.int32))
+
+    def step(self, state, obs, rng):
+        slot = state.step % self.n
+        chunk = lambda: jax.vmap(lambda k: expert_lib.action(self.plan, state.step + k))(jnp.arange(self.n))
+        actions = jax.lax.cond(slot == 0, chunk, lambda: state.actions)
+        return actions[slot], state.replace(actions=actions, step=state.step + 1)
+
+
+def test_the_scripted_expert_succeeds_through_the_rollout_loop():
+    env = make_env("keyboard", image_size=16)
+    seeds = jnp.array([2, 7], jnp.int32)
+    reset_keys, _ = episode_keys(seeds, 0)
+    plans = jax.jit(jax.vmap(lambda k: env.expert_plan(env.reset(k), jax.random.fold_in(k, 1))))(reset_keys)
+    expert = ExpertRunner(plans)
+    evaluation = compile_evaluation(env, expert, 2, runner_axes=0, state_axes=EXPERT_STATE_AXES)
+    rollouts = evaluation(expert, seeds)
+    results = summary(rollouts, env, task="keyboard", variant="expert", sampler="none")
+    for episode in results["episodes"]:
+        assert episode["success"], episode
+        assert episode["events"] == ["space", "delete", "space"] and episode["stage"] == 3
+        assert episode["failure"] is None and episode["steps"] < env.max_steps
+    # the expert's actions are the plan's poses at t + 1 until the episode ends
+    for i in range(2):
+        t = np.arange(int(rollouts.steps[i]))
+        plan_i = jax.tree.map(lambda x: x[i], plans)
+        expected = np.stack([np.asarray(expert_lib.pose_at(plan_i, float(k + 1))) for k in t])
+        np.testing.assert_allclose(rollouts.actions[i, t], expected, atol=1e-5)
+    # frozen once done: the TCP path holds still after the last step
+    end = int(rollouts.steps[0])
+    np.testing.assert_array_equal(rollouts.tcp_path[0, end + 1:], np.broadcast_to(
+        rollouts.tcp_path[0, end + 1], rollouts.tcp_path[0, end + 1:].shape))
+
+
+def _hand_made_rollouts(frames=None, camera=None) -> Rollouts:
+    events = np.full((3, MAX_EVENTS), -1, np.int32)
+    events[0, :3] = [0, 1, 0]  # space, delete, space: success
+    events[1, :2] = [0, 4]  # space, decoy_e: wrong press at stage 1
+    events[2, :1] = [0]  # space, then ran out of time at stage 1
+    path = np.zeros((3, 5, 3), np.float32) + np.array([0.5, 0.0, 0.2], np.float32)
+    path[:, :, 1] += np.linspace(-0.1, 0.1, 5, dtype=np.float32)
+    zeros = np.zeros(3, np.int32)
+    return Rollouts(
+        seeds=np.array([4, 5, 6]), success=np.array([True, False, False]),
+        failed=np.array([False, True, True]), stage=np.array([3, 1, 1]), events=events,
+        event_count=np.array([3, 2, 1]), steps=np.array([4, 3, 5]), tcp_path=path,
+        actions=np.zeros((3, 5, 4), np.float32),
+        metrics=dict(action_nan=zeros, action_clipped=zeros, physics_nan=zeros),
+        camera=camera, frames=frames, compile_seconds=1.0, run_seconds=2.0)
+
+
+def test_summary_names_events_and_classifies_failures(short_env):
+    results = summary(_hand_made_rollouts(), short_env, task="keyboard", variant="tfdp", sampler="ddim",
+                      sampler_steps=10)
+    assert results["success"] == [True, False, False] and results["success_rate"] == pytest.approx(1 / 3)
+    assert results["seeds"] == [4, 5, 6] and results["stage"] == [3, 1, 1]
+    assert [e["events"] for e in results["episodes"]] == [["space", "delete", "space"],
+                                                          ["space", "decoy_e"], ["space"]]
+    assert [e["failure"] for e in results["episodes"]] == [
+        None, {"reason": "wrong event", "stage": 1, "event": "decoy_e"},
+        {"reason": "time limit", "stage": 1}]
+    assert results["failures"] == {"wrong event": 1, "time limit": 1}
+    assert failure_of(False, 0, [], 2) == {"reason": "unstable physics", "stage": 0}
+    assert "1/3 successes" in summary_line(results) and json.loads(json.dumps(results)) == results
+
+
+def test_video_frames_paint_the_projected_tcp_path(tmp_path):
+    size = 24
+    camera = Camera.look_at(jnp.array([0.5, 0.0, 1.0]), jnp.array([0.5, 0.0, 0.0]),
+                            jnp.array([1.0, 0.0, 0.0]), 60.0, size, size)
+    batched = jax.tree.map(lambda x: jnp.stack([x] * 3), camera)
+    frames = np.full((5, size, size, 3), 90, np.uint8)
+    rollouts = _hand_made_rollouts(frames=frames, camera=batched)
+    panels = trace_view_frames(rollouts, SMOKE.rendering)
+    assert panels.shape == (4, size, 3 * size, 3)  # seed 4's episode ended after 4 steps
+    K, T_cw = np.asarray(camera.K, np.float64), np.asarray(camera.T_cw, np.float64)
+    overlay, trace, focused = np.split(panels[-1].astype(int), 3, axis=1)
+    for p in rollouts.tcp_path[0, :4]:
+        x_cam = T_cw[:3, :3] @ p + T_cw[:3, 3]
+        u, v = np.round((K @ (x_cam / x_cam[2]))[:2]).astype(int)
+        assert trace[v, u].max() > 0  # painted where the path projects
+        np.testing.assert_array_equal(overlay[v, u], trace[v, u])  # and drawn over the global view
+        assert focused[v, u].max() > 45  # the field lights the path: >= half the image there
+    assert trace[0].max() == 0 and np.all(overlay[0] == 90)  # far from the path: untouched
+    assert focused[0].max() < 10  # and dark in the trace-focused view
+    import imageio.v2 as imageio
+
+    write_video(rollouts, str(tmp_path / "rollout.gif"), SMOKE.rendering, min_height=48)
+    assert len(imageio.mimread(str(tmp_path / "rollout.gif"))) == 4
+    path = plot_trajectories(rollouts, str(tmp_path / "paths.png"))
+    assert (tmp_path / "paths.png").stat().st_size > 1000 and path.endswith("paths.png")
+
+
+def test_seed_parsing_and_sampler_override(runner):
+    assert parse_seeds("0-3") == [0, 1, 2, 3] and parse_seeds("1,5,7") == [1, 5, 7]
+    assert parse_seeds("0-2,9") == [0, 1, 2, 9]
+    for bad in ("a-b", "5-2", "1,1"):
+        with pytest.raises(ValueError, match="seed"):
+            parse_seeds(bad)
+    ddim = with_sampler(runner.policy, "ddim", 5)
+    assert (ddim.config.sampler, ddim.config.num_inference_steps) == ("ddim", 5)
+    assert ddim.sampler.num_inference_steps == 5 and ddim.config.variant == runner.policy.config.variant
+    with pytest.raises(ValueError, match="flow"):
+        with_sampler(runner.policy, "flow", None)
+
+
+def test_the_cli_evaluates_a_checkpoint_and_writes_consistent_results(tmp_path, runner, pair, capsys):
+    from experiments.evaluate import main
+    from tfdp_jax.training import (TrainConfig, checkpoint_manager, create_train_state, save_state,
+                                   write_run_files)
+
+    run = str(tmp_path / "run")
+    config = TrainConfig(batch_size=2, num_steps=1)
+    write_run_files(run, runner.policy, config)
+    save_state(checkpoint_manager(run, config), create_train_state(runner.policy, config))
+    out = tmp_path / "eval"
+    assert main(["--checkpoint", run, "--seeds", "3,11", "--max-steps", str(SHORT_STEPS),
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[0].startswith("compile ") and " s, run " in printed[0]
+    assert printed[1].startswith("keyboard tfdp ddpm(20 steps): 0/2 successes")
+    results = json.loads((out / "results.json").read_text())
+    assert results["seeds"] == [3, 11] and results["variant"] == "tfdp" and results["sampler"] == "ddpm"
+    assert results["success_rate"] == np.mean(results["success"])
+    assert [e["seed"] for e in results["episodes"]] == [3, 11] and results["checkpoint_step"] == 0
+    assert all(e["failure"]["reason"] == "time limit" for e in results["episodes"])
+    assert (out / "trajectories.png").exists()

@@ -1,0 +1,212 @@
+"""Closed-loop evaluation: every seed's episode in one compiled call.
+
+For seeds s_1..s_N the episodes run in lockstep. Seed s resets the environment with
+``k_s = fold_in(PRNGKey(RESET_STREAM), s)`` and draws the sampler's noise of control step t from
+``fold_in(fold_in(PRNGKey(sampler_rng_seed), s), t)``, so an episode depends on its own seed only,
+never on which other seeds share the batch. Control step t = 0 .. T - 1 (T = env.max_steps) does
+
+    o_t = env.observe(x_t)                      render global, side, wrist; ee_pos = TCP
+    a_t, r_{t+1} = runner.step(r_t, o_t, key_t) trace + field update; re-plans every n steps
+    x_{t+1} = x_t if done(x_t) else env.step(x_t, a_t)
+
+as one ``lax.scan`` over control steps of that step ``vmap``ped over seeds. The runner's step
+counter is shared by the seeds (its state is vmapped with ``state_axes``, the counter unbatched),
+so the re-planning ``lax.cond`` stays a branch taken by all seeds together every n steps rather than
+a select that would run the policy at every step. A finished episode (success or failure, both
+latched by the env) is frozen, so its outcome, events and step count are those at the moment it
+ended. The whole evaluation is one XLA program, compiled ahead of time (``compile_evaluation``) so
+that compile time and run time are measured apart.
+
+The runner is anything with ``init(camera, max_trace_len) -> state`` and
+``step(state, obs, rng) -> (action, state)``, e.g. ``tfdp_jax.policy.Runner``. It is shared by all
+seeds (``runner_axes=None``) or, for per-episode controllers such as a scripted expert, batched
+along axis 0 like the seeds (``runner_axes=0``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from tfdp_jax.policy.runner import SEED_AXES
+
+RESET_STREAM = 20_000_000
+"""The key stream of evaluation resets, apart from the demonstrations' seeds."""
+
+
+@struct.dataclass
+class Rollouts:
+    """Per-seed outcomes of an evaluation (leading axis: seeds, N).
+
+    Attributes:
+      seeds: int32[N].
+      success, failed: bool[N], the latched outcomes.
+      stage: int32[N], the task's progress when the episode ended.
+      events: int32[N, MAX_EVENTS], the task's event codes in order (-1 unused).
+      event_count: int32[N].
+      steps: int32[N], control steps taken until the episode ended (T if it ran out of time).
+      tcp_path: float32[N, T, 3], the TCP position observed at each control step (frozen once done).
+      actions: float32[N, T, A], the actions the runner issued.
+      metrics: the env's counters (action_nan, action_clipped, physics_nan), int32[N] each.
+      camera: the global camera of each episode (batched ``tfdp_jax.trace.Camera``).
+      frames: uint8[T, H, W, 3], the global view of the first seed at each step, or None.
+      compile_seconds, run_seconds: wall-clock seconds of compiling and of running the call.
+    """
+
+    seeds: jax.Array
+    success: jax.Array
+    failed: jax.Array
+    stage: jax.Array
+    events: jax.Array
+    event_count: jax.Array
+    steps: jax.Array
+    tcp_path: jax.Array
+    actions: jax.Array
+    metrics: dict
+    camera: Any
+    frames: jax.Array | None = None
+    compile_seconds: float = struct.field(pytree_node=False, default=float("nan"))
+    run_seconds: float = struct.field(pytree_node=False, default=float("nan"))
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(np.asarray(self.success)))
+
+
+def episode_keys(seeds: jax.Array, sampler_rng_seed: int) -> tuple[jax.Array, jax.Array]:
+    """(reset keys (N, 2), per-seed sampler keys (N, 2)) of int32[N] ``seeds``."""
+    fold = jax.vmap(jax.random.fold_in, in_axes=(None, 0))
+    return (fold(jax.random.PRNGKey(RESET_STREAM), seeds),
+            fold(jax.random.PRNGKey(sampler_rng_seed), seeds))
+
+
+def make_rollout(env, *, runner_axes: int | None = None, state_axes: Any = SEED_AXES,
+                 record_frames: bool = False) -> Callable:
+    """The pure evaluation ``rollout(runner, seeds int32[N], sampler_rng_seed int32[]) -> Rollouts``.
+
+    Args:
+      env: a ``tfdp_jax.sim.Env``.
+      runner_axes: None if one runner serves all seeds, 0 if the runner is batched per seed.
+      state_axes: ``vmap`` axes of the runner's state (``SEED_AXES`` for a ``Runner``: all
+        batched but the step counter).
+      record_frames: also return the first seed's global view at every step.
+    """
+    num_steps = env.max_steps
+
+    def start(runner, key):
+        state = env.reset(key)
+        return state, runner.init(env.camera(state, "global"), num_steps)
+
+    def control(runner, state, runner_state, key):
+        obs = env.observe(state)
+        action, runner_state = runner.step(runner_state, obs, key)
+        stepped = env.step(state, action)
+        stepped = jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, stepped)
+        return stepped, runner_state, (obs["ee_pos"], action, obs["global"])
+
+    batched_start = jax.vmap(start, in_axes=(runner_axes, 0), out_axes=(0, state_axes))
+    batched_control = jax.vmap(control, in_axes=(runner_axes, 0, state_axes, 0),
+                               out_axes=(0, state_axes, 0))
+    fold = jax.vmap(jax.random.fold_in, in_axes=(0, None))
+
+    def rollout(runner, seeds, sampler_rng_seed):
+        reset_keys, sampler_keys = episode_keys(seeds, sampler_rng_seed)
+        states, runner_states = batched_start(runner, reset_keys)
+
+        def step(carry, t):
+            states, runner_states = carry
+            states, runner_states, (tcp, action, image) = batched_control(
+                runner, states, runner_states, fold(sampler_keys, t))
+            return (states, runner_states), (tcp, action, image[0] if record_frames else None)
+
+        (states, _), (tcp, actions, frames) = jax.lax.scan(
+            step, (states, runner_states), jnp.arange(num_steps))
+        return Rollouts(
+            seeds=seeds, success=states.success, failed=states.failed, stage=states.stage,
+            events=states.events, event_count=states.event_count, steps=states.t,
+            tcp_path=jnp.swapaxes(tcp, 0, 1), actions=jnp.swapaxes(actions, 0, 1),
+            metrics=states.metrics, camera=jax.vmap(lambda s: env.camera(s, "global"))(states),
+            frames=frames)
+
+    return rollout
+
+
+@struct.dataclass
+class CompiledEvaluation:
+    """An evaluation compiled for a number of seeds: call it with (runner, seeds, sampler seed).
+
+    Attributes:
+      compiled: the ahead-of-time compiled rollout (``jax.stages.Compiled``).
+      num_seeds: N, the batch it was compiled for.
+      compile_seconds: wall-clock seconds of lowering and compiling.
+    """
+
+    compiled: Any = struct.field(pytree_node=False)
+    num_seeds: int = struct.field(pytree_node=False)
+    compile_seconds: float = struct.field(pytree_node=False)
+
+    def __call__(self, runner, seeds: Sequence[int], sampler_rng_seed: int = 0) -> Rollouts:
+        """Runs the episodes of ``seeds`` (exactly ``num_seeds`` of them); times the run."""
+        seeds = _seed_array(seeds)
+        if seeds.shape != (self.num_seeds,):
+            raise ValueError(f"seeds must have shape ({self.num_seeds},) (the compiled batch), "
+                             f"got {seeds.shape}")
+        began = time.perf_counter()
+        rollouts = jax.block_until_ready(self.compiled(runner, seeds, jnp.int32(sampler_rng_seed)))
+        return rollouts.replace(compile_seconds=self.compile_seconds,
+                                run_seconds=time.perf_counter() - began)
+
+
+def compile_evaluation(env, runner, num_seeds: int, **options) -> CompiledEvaluation:
+    """Lowers and compiles the rollout of ``num_seeds`` seeds for ``runner``'s shapes.
+
+    ``options``: runner_axes, state_axes, record_frames (see ``make_rollout``).
+    """
+    if num_seeds < 1:
+        raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
+    rollout = make_rollout(env, **options)
+    began = time.perf_counter()
+    compiled = jax.jit(rollout).lower(
+        runner, jax.ShapeDtypeStruct((num_seeds,), jnp.int32),
+        jax.ShapeDtypeStruct((), jnp.int32)).compile()
+    return CompiledEvaluation(compiled=compiled, num_seeds=num_seeds,
+                              compile_seconds=time.perf_counter() - began)
+
+
+def evaluate(env, runner, seeds: Sequence[int], *, sampler_rng_seed: int = 0,
+             record_frames: bool = False, progress: Callable[[str], None] | None = None,
+             **options) -> Rollouts:
+    """Compiles and runs the closed-loop episodes of ``seeds``; see the module docstring.
+
+    Args:
+      env: a ``tfdp_jax.sim.Env``.
+      runner: e.g. ``tfdp_jax.policy.Runner(policy, params)``.
+      seeds: the episodes' seeds (ints).
+      sampler_rng_seed: the root of the sampler's noise.
+      record_frames: return the first seed's global view at every step (for a video).
+      progress: called with 'compiling', 'running' and 'done'.
+      options: runner_axes, state_axes (see ``make_rollout``).
+
+    Returns:
+      Rollouts, with compile_seconds and run_seconds.
+    """
+    seeds = _seed_array(seeds)
+    report = progress or (lambda stage: None)
+    report("compiling")
+    evaluation = compile_evaluation(env, runner, seeds.shape[0], record_frames=record_frames, **options)
+    report("running")
+    rollouts = evaluation(runner, seeds, sampler_rng_seed)
+    report("done")
+    return rollouts
+
+
+def _seed_array(seeds) -> jax.Array:
+    array = np.asarray(seeds)
+    if array.ndim != 1 or array.size == 0 or not np.issubdtype(array.dtype, np.integer):
+        raise ValueError(f"seeds must be a non-empty 1-D sequence of ints, got {seeds!r}")
+    return jnp.asarray(array, jnp.int32)
