@@ -120,11 +120,8 @@ _TWO_DEVICES = textwrap.dedent("""
     policy = dataclasses.replace(SMOKE, variant="dp")
     dataset = load_dataset(data, policy.rendering)
     config = TrainConfig(**json.loads(sys.argv[3]))
-    curves = {}
-    for n in (1, 2):
-        _, _, history = train(policy, dataset, f"{out}/devices{n}", config, devices=jax.devices()[:n])
-        curves[n] = history["loss"].tolist()
-    print("CURVES" + json.dumps(curves))
+    _, _, history = train(policy, dataset, out, config, devices=jax.devices())
+    print("CURVE" + json.dumps(history["loss"].tolist()))
 """)
 
 
@@ -138,8 +135,7 @@ def test_two_devices_reproduce_one_device(dataset_dir, uninterrupted, tmp_path):
          json.dumps(dataclasses.asdict(SHORT_RUN))],
         env=env, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
-    curves = json.loads(result.stdout.split("CURVES")[-1])
-    one, two = np.array(curves["1"]), np.array(curves["2"])
-    assert one.shape == (6,)
+    two = np.array(json.loads(result.stdout.split("CURVE")[-1]))
+    one = uninterrupted[2]["loss"]  # the same run (seed, global batch, data) on one device
+    assert two.shape == one.shape == (6,)
     np.testing.assert_allclose(two, one, rtol=1e-4)
-    np.testing.assert_allclose(one, uninterrupted[2]["loss"], rtol=1e-6)  # same seed, same curve

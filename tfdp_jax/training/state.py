@@ -48,8 +48,11 @@ def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
 
 def create_train_state(policy: Policy, config: TrainConfig) -> TrainState:
     """Fresh parameters (from the seed), their EMA copy and the optimiser state, at step 0."""
-    init_key, rng = jax.random.split(jax.random.PRNGKey(config.seed))
-    params = policy.init(init_key)
-    return TrainState(step=jnp.zeros((), jnp.int32), params=params,
-                      ema_params=jax.tree.map(jnp.copy, params),
-                      opt_state=make_optimizer(config).init(params), rng=rng)
+    @jax.jit
+    def create():
+        init_key, rng = jax.random.split(jax.random.PRNGKey(config.seed))
+        params = policy.init(init_key)
+        return TrainState(step=jnp.zeros((), jnp.int32), params=params,
+                          ema_params=jax.tree.map(jnp.copy, params),
+                          opt_state=make_optimizer(config).init(params), rng=rng)
+    return create()

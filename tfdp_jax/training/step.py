@@ -81,7 +81,7 @@ def make_train_step(policy: Policy, config: TrainConfig, devices):
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         decay = ema_decay(state.step, config)
-        metrics = {"loss": loss, "grad_norm": optax.global_norm(grads),
+        metrics = {"loss": loss, "grad_norm": optax.tree.norm(grads),
                    "learning_rate": schedule(state.step), "ema_decay": decay}
         return state.replace(step=state.step + 1, params=params,
                              ema_params=ema_update(state.ema_params, params, decay),
