@@ -21,7 +21,7 @@ from tfdp_jax.policy import Policy, PolicyConfig
 from tfdp_jax.training.checkpoint import (checkpoint_manager, read_run_files, restore_state, save_state,
                                           write_run_files)
 from tfdp_jax.training.config import TrainConfig
-from tfdp_jax.training.state import TrainState, create_train_state
+from tfdp_jax.training.state import create_train_state
 from tfdp_jax.training.step import make_train_step, replicate
 
 
