@@ -43,16 +43,17 @@ def bench_variant(variant, args, dataset, devices) -> dict:
     config = TrainConfig(batch_size=args.batch, num_steps=10_000)
     state = replicate(create_train_state(policy, config), devices)
     data = replicate(dataset, devices)
-    step = make_train_step(policy, config, devices)
+    normalizer = replicate(policy.normalizer, devices)
+    step = make_train_step(policy.config, policy.action_dim, config, devices)
 
     start = time.perf_counter()
-    compiled = step.lower(state, data).compile()
+    compiled = step.lower(state, data, normalizer).compile()
     compile_s = time.perf_counter() - start
-    state, metrics = compiled(state, data)
+    state, metrics = compiled(state, data, normalizer)
     jax.block_until_ready(metrics)
     start = time.perf_counter()
     for _ in range(args.steps):
-        state, metrics = compiled(state, data)
+        state, metrics = compiled(state, data, normalizer)
     jax.block_until_ready((state, metrics))
     seconds = (time.perf_counter() - start) / args.steps
     params = sum(x.size for x in jax.tree.leaves(jax.tree.map(lambda x: x[0], state.params)))

@@ -84,7 +84,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         policy = _saved_policy(out_dir, policy, config)
     else:
         write_run_files(out_dir, policy, config)
-    train_step = make_train_step(policy, config, devices)
+    train_step = make_train_step(policy.config, policy.action_dim, config, devices)
     state = create_train_state(policy, config)
     if resuming:
         state = restore_state(manager, state)
@@ -92,6 +92,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
 
     replicated = replicate(state, devices)
     data = replicate(dataset, devices)
+    normalizer = replicate(policy.normalizer, devices)
     history = {"step": [], "loss": []}
     pending, started, last_report = [], time.perf_counter(), time.perf_counter()
 
@@ -127,7 +128,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
 
     try:
         for done in range(first_step + 1, config.num_steps + 1):
-            replicated, metrics = train_step(replicated, data)
+            replicated, metrics = train_step(replicated, data, normalizer)
             pending.append(metrics)
             save = done % config.checkpoint_every == 0 or done == config.num_steps
             if save or done % config.log_every == 0:

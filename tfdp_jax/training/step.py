@@ -13,6 +13,9 @@ of float reductions.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Sequence
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,7 +23,7 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from tfdp_jax.data import Dataset, sample_window
-from tfdp_jax.policy import Policy
+from tfdp_jax.policy import Normalizer, Policy, PolicyConfig
 from tfdp_jax.training.config import TrainConfig
 from tfdp_jax.training.ema import ema_decay, ema_update
 from tfdp_jax.training.state import TrainState, learning_rate_schedule, make_optimizer
@@ -51,22 +54,31 @@ def example_keys(rng: jax.Array, step: jax.Array, indices: jax.Array) -> tuple[j
     return keys[:, 0], keys[:, 1]
 
 
-def make_train_step(policy: Policy, config: TrainConfig, devices):
-    """The step ``(state, dataset) -> (state, metrics)`` pmapped over ``devices``.
+def make_train_step(policy_config: PolicyConfig, action_dim: int, config: TrainConfig,
+                    devices: Sequence[jax.Device]):
+    """The step ``(state, dataset, normalizer) -> (state, metrics)`` pmapped over ``devices``.
 
-    Both arguments carry a leading device axis (``replicate(x, devices)``); the state is donated. Metrics ('loss', 'grad_norm', 'learning_rate', 'ema_decay') are float32 scalars per
-    device, equal on all devices.
+    All three arguments carry a leading device axis (``replicate(x, devices)``); the state is
+    donated. The normaliser is an argument, not a constant, so one compiled step serves any
+    dataset of the same shapes: the step is cached on its (hashable) configuration. Metrics
+    ('loss', 'grad_norm', 'learning_rate', 'ema_decay') are float32 scalars per device, equal
+    on all devices.
     """
-    num_devices = len(devices)
-    if config.batch_size % num_devices:
-        raise ValueError(f"batch_size must be a multiple of the {num_devices} devices, got "
+    if config.batch_size % len(devices):
+        raise ValueError(f"batch_size must be a multiple of the {len(devices)} devices, got "
                          f"{config.batch_size}")
-    per_device = config.batch_size // num_devices
-    cfg = policy.config
+    return _pmapped_step(policy_config, action_dim, config, tuple(devices))
+
+
+@functools.lru_cache(maxsize=16)
+def _pmapped_step(policy_config: PolicyConfig, action_dim: int, config: TrainConfig, devices):
+    per_device = config.batch_size // len(devices)
+    cfg = policy_config
     optimizer = make_optimizer(config)
     schedule = learning_rate_schedule(config)
 
-    def step(state: TrainState, dataset: Dataset):
+    def step(state: TrainState, dataset: Dataset, normalizer: Normalizer):
+        policy = Policy(normalizer=normalizer, config=cfg, action_dim=action_dim)
         first = jax.lax.axis_index(AXIS) * per_device
         window_keys, noise_keys = example_keys(state.rng, state.step,
                                                first + jnp.arange(per_device))
