@@ -122,8 +122,12 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    final = history["loss"][-10:].mean() if len(history["loss"]) else float("nan")
-    print(f"trained to step {int(state.step)}; final loss {final:.4f}; run folder {out}")
+    if not len(history["loss"]):
+        print(f"nothing to train: the run in {out} is already at step {int(state.step)}")
+        return 0
+    final = history["loss"][-10:].mean()
+    print(f"trained to step {int(state.step)}; mean loss of the last 10 steps {final:.4f}; "
+          f"run folder {out}")
     return 0
 
 

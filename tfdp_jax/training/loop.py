@@ -9,6 +9,7 @@ disk is always a good one.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
 
@@ -40,11 +41,15 @@ def _all_finite(tree) -> jax.Array:
 
 
 def _saved_policy(out_dir: str, policy: Policy, config: TrainConfig) -> Policy:
-    """The run folder's policy (with its normaliser), which a resumed run must match."""
+    """The run folder's policy (with its normaliser), which a resumed run must match exactly."""
     saved, saved_config = read_run_files(out_dir)
-    if saved.config != policy.config or saved_config != config:
-        raise ValueError(f"{out_dir}: resume needs the run's own policy and train configuration "
-                         f"(policy_config.json, train_config.json); got different ones")
+    differences = [f"{kind}.{f.name}: saved {getattr(old, f.name)!r}, now {getattr(new, f.name)!r}"
+                   for kind, old, new in (("policy", saved.config, policy.config),
+                                          ("train", saved_config, config))
+                   for f in dataclasses.fields(old) if getattr(old, f.name) != getattr(new, f.name)]
+    if differences:
+        raise ValueError(f"{out_dir}: resuming continues a run with its own configuration; "
+                         f"differences: {'; '.join(differences)}")
     return saved
 
 
