@@ -1,0 +1,94 @@
+"""Throughput of the MJX keyboard env: physics steps/s and control steps/s with three cameras.
+
+Usage (from the repository root; runs unchanged on CPU and GPU):
+
+    python -m benchmarks.sim_bench [--batches 1,64,1024] [--image-size 128] [--steps 10]
+                                   [--quick] [--json FILE]
+
+For each batch B (envs vmapped in one jitted call):
+- ``physics``: a ``lax.scan`` of ``steps * substeps`` raw ``mjx.step`` calls on the keyboard
+  scene; reports physics steps per second summed over the batch.
+- ``control``: a ``lax.scan`` of ``steps`` control steps, each rendering the three cameras
+  (``env.observe``) and then stepping the env (IK + ``substeps`` physics steps) towards a fixed
+  target; reports control steps per second summed over the batch (and frames = 3 x that).
+Times are the median wall time per call after compilation (``benchmarks.timing``); the first
+call's time (compile + run) is reported too. ``--quick`` (for a small CPU) uses batches 1 and 8,
+and 5 control steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from benchmarks.timing import compile_seconds, run_meta, time_call
+from tfdp_jax.sim import make_env
+
+
+def physics_call(env, batch: int, steps: int):
+    model = env.mjx_model
+    data = jax.vmap(lambda k: env.reset(k).data)(jax.random.split(jax.random.PRNGKey(0), batch))
+
+    @jax.jit
+    def run(data):
+        return jax.vmap(lambda d: jax.lax.scan(lambda d, _: (mjx.step(model, d), None), d, None,
+                                               length=steps)[0])(data)
+
+    return lambda: run(data).qpos
+
+
+def control_call(env, batch: int, steps: int):
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+    target = jnp.asarray(np.append(env.home_tcp + np.array([0.1, 0.05, -0.2]), 1.0), jnp.float32)
+
+    def episode(state):
+        def step(s, _):
+            obs = env.observe(s)
+            return env.step(s, target), obs["global"][0, 0, 0]
+        return jax.lax.scan(step, state, None, length=steps)
+
+    run = jax.jit(jax.vmap(episode))
+    return lambda: run(states)[1]
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--batches", default="1,64,1024")
+    parser.add_argument("--image-size", type=int, default=128)
+    parser.add_argument("--steps", type=int, default=10, help="control steps per timed call")
+    parser.add_argument("--quick", action="store_true", help="batches 1,8 and 5 control steps")
+    parser.add_argument("--json", help="write the results here")
+    args = parser.parse_args(argv)
+    batches = [1, 8] if args.quick else [int(b) for b in args.batches.split(",")]
+    steps = 5 if args.quick else args.steps
+
+    env = make_env("keyboard", image_size=args.image_size)
+    rows = []
+    print(f"{'what':8s} {'batch':>6s} {'per s':>12s} {'ms/call':>10s} {'first call s':>13s}")
+    for batch in batches:
+        for what, make, per_call in (("physics", physics_call, steps * env.substeps),
+                                     ("control", control_call, steps)):
+            call = make(env, batch, per_call)
+            first = compile_seconds(call)
+            timing = time_call(call, rounds=3, min_round_seconds=0.5)
+            rate = batch * per_call / timing["median"]
+            rows.append(dict(what=what, batch=batch, steps_per_call=per_call, per_second=rate,
+                             ms_per_call=1e3 * timing["median"], first_call_s=first))
+            print(f"{what:8s} {batch:6d} {rate:12.1f} {1e3 * timing['median']:10.1f} {first:13.1f}", flush=True)
+    result = dict(meta=run_meta(image_size=args.image_size, substeps=env.substeps,
+                                timestep=float(env.mj_model.opt.timestep), cameras=3),
+                  units=dict(physics="physics steps / s (all envs)",
+                             control="control steps / s (all envs), 3 cameras rendered each"),
+                  rows=rows)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
