@@ -9,13 +9,13 @@ never on which other seeds share the batch. Control step t = 0 .. T - 1 (T = env
     a_t, r_{t+1} = runner.step(r_t, o_t, key_t) trace + field update; re-plans every n steps
     x_{t+1} = x_t if done(x_t) else env.step(x_t, a_t)
 
-as one ``lax.scan`` over control steps of that step ``vmap``ped over seeds. The runner's step
-counter is shared by the seeds (its state is vmapped with ``state_axes``, the counter unbatched),
-so the re-planning ``lax.cond`` stays a branch taken by all seeds together every n steps rather than
-a select that would run the policy at every step. A finished episode (success or failure, both
-latched by the env) is frozen, so its outcome, events and step count are those at the moment it
-ended. The whole evaluation is one XLA program, compiled ahead of time (``compile_evaluation``) so
-that compile time and run time are measured apart.
+as a ``lax.scan`` over control steps of one episode, ``vmap``ped over seeds. The runner's step
+counter starts at 0 in every episode and advances by one per step, so ``vmap`` leaves it unbatched
+and the runner's re-planning ``lax.cond`` stays a branch that all seeds take together every
+n_action_steps, not a select that would run the policy at every step. A finished episode
+(success or failure, both latched by the env) is frozen, so its outcome, events and step count
+are those at the moment it ended. The whole evaluation is one XLA program, compiled ahead of
+time (``compile_evaluation``) so that compile time and run time are measured apart.
 
 The runner is anything with ``init(camera, max_trace_len) -> state`` and
 ``step(state, obs, rng) -> (action, state)``, e.g. ``tfdp_jax.policy.Runner``. It is shared by all
@@ -32,8 +32,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-
-from tfdp_jax.policy.runner import SEED_AXES
 
 RESET_STREAM = 20_000_000
 """The key stream of evaluation resets, apart from the demonstrations' seeds."""
@@ -54,7 +52,8 @@ class Rollouts:
       actions: float32[N, T, A], the actions the runner issued.
       metrics: the env's counters (action_nan, action_clipped, physics_nan), int32[N] each.
       camera: the global camera of each episode (batched ``tfdp_jax.trace.Camera``).
-      frames: uint8[T, H, W, 3], the global view of the first seed at each step, or None.
+      frames: uint8[T, H, W, 3], the global view of the first seed at each step, or None (the
+        program records every seed's, N·T·H·W·3 bytes, and returns the first).
       compile_seconds, run_seconds: wall-clock seconds of compiling and of running the call.
     """
 
@@ -85,53 +84,42 @@ def episode_keys(seeds: jax.Array, sampler_rng_seed: int) -> tuple[jax.Array, ja
             fold(jax.random.PRNGKey(sampler_rng_seed), seeds))
 
 
-def make_rollout(env, *, runner_axes: int | None = None, state_axes: Any = SEED_AXES,
-                 record_frames: bool = False) -> Callable:
+def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = False) -> Callable:
     """The pure evaluation ``rollout(runner, seeds int32[N], sampler_rng_seed int32[]) -> Rollouts``.
 
     Args:
       env: a ``tfdp_jax.sim.Env``.
       runner_axes: None if one runner serves all seeds, 0 if the runner is batched per seed.
-      state_axes: ``vmap`` axes of the runner's state (``SEED_AXES`` for a ``Runner``: all
-        batched but the step counter).
       record_frames: also return the first seed's global view at every step.
     """
     num_steps = env.max_steps
 
-    def start(runner, key):
-        state = env.reset(key)
-        return state, runner.init(env.camera(state, "global"), num_steps)
+    def episode(runner, reset_key, sampler_key):
+        state = env.reset(reset_key)
+        camera = env.camera(state, "global")
 
-    def control(runner, state, runner_state, key):
-        obs = env.observe(state)
-        action, runner_state = runner.step(runner_state, obs, key)
-        stepped = env.step(state, action)
-        stepped = jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, stepped)
-        return stepped, runner_state, (obs["ee_pos"], action, obs["global"])
+        def control(carry, t):
+            state, runner_state = carry
+            obs = env.observe(state)
+            action, runner_state = runner.step(runner_state, obs, jax.random.fold_in(sampler_key, t))
+            stepped = env.step(state, action)
+            stepped = jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, stepped)
+            record = (obs["ee_pos"], action, obs["global"] if record_frames else None)
+            return (stepped, runner_state), record
 
-    batched_start = jax.vmap(start, in_axes=(runner_axes, 0), out_axes=(0, state_axes))
-    batched_control = jax.vmap(control, in_axes=(runner_axes, 0, state_axes, 0),
-                               out_axes=(0, state_axes, 0))
-    fold = jax.vmap(jax.random.fold_in, in_axes=(0, None))
+        (state, _), (tcp, actions, frames) = jax.lax.scan(
+            control, (state, runner.init(camera, num_steps)), jnp.arange(num_steps))
+        return state, camera, tcp, actions, frames
 
     def rollout(runner, seeds, sampler_rng_seed):
         reset_keys, sampler_keys = episode_keys(seeds, sampler_rng_seed)
-        states, runner_states = batched_start(runner, reset_keys)
-
-        def step(carry, t):
-            states, runner_states = carry
-            states, runner_states, (tcp, action, image) = batched_control(
-                runner, states, runner_states, fold(sampler_keys, t))
-            return (states, runner_states), (tcp, action, image[0] if record_frames else None)
-
-        (states, _), (tcp, actions, frames) = jax.lax.scan(
-            step, (states, runner_states), jnp.arange(num_steps))
+        states, cameras, tcp, actions, frames = jax.vmap(episode, in_axes=(runner_axes, 0, 0))(
+            runner, reset_keys, sampler_keys)
         return Rollouts(
             seeds=seeds, success=states.success, failed=states.failed, stage=states.stage,
             events=states.events, event_count=states.event_count, steps=states.t,
-            tcp_path=jnp.swapaxes(tcp, 0, 1), actions=jnp.swapaxes(actions, 0, 1),
-            metrics=states.metrics, camera=jax.vmap(lambda s: env.camera(s, "global"))(states),
-            frames=frames)
+            tcp_path=tcp, actions=actions, metrics=states.metrics, camera=cameras,
+            frames=frames[0] if record_frames else None)
 
     return rollout
 
@@ -165,7 +153,7 @@ class CompiledEvaluation:
 def compile_evaluation(env, runner, num_seeds: int, **options) -> CompiledEvaluation:
     """Lowers and compiles the rollout of ``num_seeds`` seeds for ``runner``'s shapes.
 
-    ``options``: runner_axes, state_axes, record_frames (see ``make_rollout``).
+    ``options``: runner_axes, record_frames (see ``make_rollout``).
     """
     if num_seeds < 1:
         raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
@@ -190,7 +178,7 @@ def evaluate(env, runner, seeds: Sequence[int], *, sampler_rng_seed: int = 0,
       sampler_rng_seed: the root of the sampler's noise.
       record_frames: return the first seed's global view at every step (for a video).
       progress: called with 'compiling', 'running' and 'done'.
-      options: runner_axes, state_axes (see ``make_rollout``).
+      options: runner_axes (see ``make_rollout``).
 
     Returns:
       Rollouts, with compile_seconds and run_seconds.
