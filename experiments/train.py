@@ -1,4 +1,9 @@
-"""Train a policy on a dataset folder: ``python -m experiments.train --data DIR [...]``.
+"""Train a policy: ``python -m experiments.train --data DIR`` or ``--task keyboard`` [...].
+
+With ``--task`` and no ``--data`` it is the whole job: it collects the paper's number of expert
+demonstrations in simulation (cached under ``--data-root`` and reused), trains, evaluates
+``--eval-seeds`` closed-loop trials (``experiments.evaluate.run_evaluation``), prints one summary
+line and writes ``results.json`` into ``--out``.
 
 Writes into ``--out``: the run's JSON files, orbax checkpoints (``tfdp_jax.training.checkpoint``)
 and ``metrics.jsonl`` (one JSON object per report: step, loss, learning rate, gradient norm,
@@ -6,8 +11,8 @@ samples/s, ...). A progress bar with rate and ETA goes to stderr. The batch size
 over ``--devices``); the image size comes from the data. Ctrl-C saves a checkpoint and stops;
 ``--resume`` continues from the latest one.
 
-``main`` is three steps, so that collection (``--task``) and evaluation can slot in:
-parse_args -> dataset folder -> run_training.
+``main`` is three steps: parse_args -> dataset folder (``--data``, or collected for ``--task``)
+-> run_training [-> evaluation for ``--task``].
 """
 
 from __future__ import annotations
@@ -21,17 +26,27 @@ import time
 
 import jax
 
+from experiments.evaluate import parse_seeds, run_evaluation, summary_line
 from tfdp_jax.data import load_dataset
 from tfdp_jax.policy import PRESETS as POLICY_PRESETS
 from tfdp_jax.policy import VARIANTS
 from tfdp_jax.training import PRESETS as TRAIN_PRESETS
 from tfdp_jax.training import NonFiniteLossError, train
 
+TASK_DEMOS = {"keyboard": 30}
+"""The paper's demonstrations per task (30 for place-cube and keyboard, 50 for drawers)."""
+SMOKE_EPISODES, SMOKE_EVAL_SEEDS = 2, "0-1"
+COLLECT_BATCH = 8
+"""Expert episodes per vmapped collection rollout."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--data", required=True, help="dataset folder (episode_NNN.npz + meta.json)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--data", help="dataset folder (episode_NNN.npz + meta.json)")
+    source.add_argument("--task", choices=sorted(TASK_DEMOS),
+                        help="collect demonstrations of this sim task (if not cached), train, evaluate")
     parser.add_argument("--variant", default="tfdp", choices=VARIANTS)
     parser.add_argument("--sampler", default=None, choices=("ddpm", "ddim", "flow"),
                         help="generative core (default: the preset's, ddpm)")
@@ -43,8 +58,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--log-every", type=int, default=None, help="steps between reports")
     parser.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default=None, help="run folder (default: runs/<variant>_<sampler>_seed<S>)")
+    parser.add_argument("--out", default=None,
+                        help="run folder (default: runs/[<task>_]<variant>_<sampler>_seed<S>)")
     parser.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    task = parser.add_argument_group("with --task")
+    task.add_argument("--episodes", type=int, default=None,
+                      help="demonstrations to collect (default: the paper's, 30 for keyboard; "
+                           f"{SMOKE_EPISODES} with --preset smoke)")
+    task.add_argument("--image-size", type=int, default=None, help="camera images (default: the preset's)")
+    task.add_argument("--data-root", default="data", help="where collected demonstrations are cached")
+    task.add_argument("--eval-seeds", default=None,
+                      help=f"closed-loop trials, '0-11' (default: the paper's 12; {SMOKE_EVAL_SEEDS} "
+                           "with --preset smoke); 'none' skips evaluation")
     return parser
 
 
@@ -65,17 +90,17 @@ def build_configs(args: argparse.Namespace):
 
 
 class ProgressBar:
-    """``[#####.....] step/total  rate it/s  loss  ETA h:mm:ss`` redrawn in place on a stream."""
+    """``[#####.....] done/total  rate /s  detail  ETA h:mm:ss`` redrawn in place on a stream."""
 
     def __init__(self, total: int, stream=sys.stderr, width: int = 30):
         self.total, self.stream, self.width = total, stream, width
 
-    def update(self, step: int, steps_per_s: float, loss: float) -> None:
+    def update(self, step: int, steps_per_s: float, detail: str = "") -> None:
         filled = int(self.width * step / self.total)
         eta = (self.total - step) / steps_per_s if steps_per_s > 0 else float("inf")
         eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if eta < 360_000 else "--:--:--"
         self.stream.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] {step}/{self.total} "
-                          f"{steps_per_s:.2f} it/s  loss {loss:.4f}  ETA {eta_text}")
+                          f"{steps_per_s:.2f}/s  {detail}  ETA {eta_text}")
         self.stream.flush()
 
     def close(self) -> None:
@@ -86,7 +111,9 @@ class ProgressBar:
 def run_training(args: argparse.Namespace, data_dir: str):
     """Loads ``data_dir``, trains with the flags' configuration; returns (policy, state, history, out)."""
     policy_config, config = build_configs(args)
-    out = args.out or os.path.join("runs", f"{policy_config.variant}_{policy_config.sampler}_seed{config.seed}")
+    prefix = f"{args.task}_" if args.task else ""
+    out = args.out or os.path.join(
+        "runs", f"{prefix}{policy_config.variant}_{policy_config.sampler}_seed{config.seed}")
     devices = jax.local_devices()[:args.devices] if args.devices else jax.local_devices()
     print(f"loading {data_dir}", file=sys.stderr)
     dataset = load_dataset(data_dir, policy_config.rendering)
@@ -100,7 +127,7 @@ def run_training(args: argparse.Namespace, data_dir: str):
         def progress(record):
             metrics.write(json.dumps(record) + "\n")
             metrics.flush()
-            bar.update(record["step"], record["steps_per_s"], record["loss"])
+            bar.update(record["step"], record["steps_per_s"], f"loss {record['loss']:.4f}")
         try:
             policy, state, history = train(policy_config, dataset, out, config, devices=devices,
                                            resume=args.resume, progress=progress)
@@ -109,26 +136,66 @@ def run_training(args: argparse.Namespace, data_dir: str):
     return policy, state, history, out
 
 
-def main(argv=None) -> int:
-    args = parse_args(argv)
+def task_dataset(args: argparse.Namespace) -> str:
+    """The dataset folder of ``--task``: collected now unless a complete one is cached."""
+    from tfdp_jax.sim.demos import collect_demos
+
+    image_size = args.image_size or POLICY_PRESETS[args.preset].image_size
+    episodes = args.episodes or (SMOKE_EPISODES if args.preset == "smoke" else TASK_DEMOS[args.task])
+    data_dir = os.path.join(args.data_root, f"{args.task}_{image_size}px_seed{args.seed}")
+    meta_path = os.path.join(data_dir, "meta.json")
+    if os.path.exists(meta_path):
+        with open(meta_path) as f:
+            if json.load(f).get("succeeded", 0) >= episodes:
+                print(f"using the cached demonstrations in {data_dir}", file=sys.stderr)
+                return data_dir
+    print(f"collecting {episodes} {args.task} demonstrations ({image_size}x{image_size}) -> {data_dir}",
+          file=sys.stderr)
+    bar = ProgressBar(episodes)
+
+    def progress(report):
+        bar.update(report["succeeded"], report["succeeded"] / max(report["elapsed_s"], 1e-9),
+                   f"demos ({report['attempted']} attempted)")
+
     try:
-        _, state, history, out = run_training(args, args.data)
+        meta = collect_demos(args.task, episodes, data_dir, seed=args.seed, image_size=image_size,
+                             batch_size=min(COLLECT_BATCH, episodes), progress=progress)
+    finally:
+        bar.close()
+    if meta["succeeded"] < episodes:
+        raise ValueError(f"the {args.task} expert succeeded in only {meta['succeeded']} of "
+                         f"{meta['attempted']} attempts; {data_dir} is incomplete")
+    return data_dir
+
+
+def run(args: argparse.Namespace) -> tuple[int, dict | None]:
+    """The job of ``args``: (exit code, the evaluation's results or None)."""
+    try:
+        data_dir = task_dataset(args) if args.task else args.data
+        _, state, history, out = run_training(args, data_dir)
     except KeyboardInterrupt:
         print("interrupted: the finished steps are checkpointed; continue with --resume", file=sys.stderr)
-        return 130
+        return 130, None
     except NonFiniteLossError as error:
         print(f"error: {error}", file=sys.stderr)
-        return 1
+        return 1, None
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
-        return 2
-    if not len(history["loss"]):
-        print(f"nothing to train: the run in {out} is already at step {int(state.step)}")
-        return 0
-    final = history["loss"][-10:].mean()
-    print(f"trained to step {int(state.step)}; mean loss of the last 10 steps {final:.4f}; "
-          f"run folder {out}")
-    return 0
+        return 2, None
+    final = history["loss"][-10:].mean() if len(history["loss"]) else float("nan")
+    print(f"trained to step {int(state.step)}; final loss {final:.4f}; run folder {out}")
+    seeds = args.eval_seeds or (SMOKE_EVAL_SEEDS if args.preset == "smoke" else "0-11")
+    if not args.task or seeds == "none":
+        return 0, None
+    results = run_evaluation(out, parse_seeds(seeds), out_dir=out, task=args.task,
+                             progress=lambda message: print(message, file=sys.stderr, flush=True))
+    print(f"evaluation: compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s")
+    print(summary_line(results))
+    return 0, results
+
+
+def main(argv=None) -> int:
+    return run(parse_args(argv))[0]
 
 
 if __name__ == "__main__":

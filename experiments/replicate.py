@@ -1,0 +1,104 @@
+"""Reproduce the paper's Table I in simulation: ``python -m experiments.replicate --task keyboard``.
+
+For each variant it runs the keyboard job of ``experiments.train --task`` (demonstrations are
+collected once and shared), evaluates every variant on the same seeds, and writes into ``--out``
+``table.md`` (success per variant and where each failure happened, like the paper's Table I) and
+``replicate.json`` (the per-variant results behind it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from experiments import train
+from tfdp_jax.policy import VARIANTS
+
+PAPER_TABLE_I = {
+    "keyboard": {"dp": 8.33, "dp_histact": 16.67, "tfdp_trace": 75.00, "tfdp": 100.00},
+    "place_cube": {"dp": 16.67, "dp_histact": 8.33, "tfdp_trace": 75.00, "tfdp": 91.67},
+    "drawers": {"dp": 8.33, "dp_histact": 0.00, "tfdp_trace": 66.67, "tfdp": 83.33},
+}
+"""The paper's real-robot success rates (%), 12 trials each (Table I)."""
+
+
+def failure_cells(results: dict) -> str:
+    """'stage 3 wrong event (delete) x2; stage 0 time limit x1' from a results.json dict."""
+    counts: dict[str, int] = {}
+    for episode in results["episodes"]:
+        failure = episode["failure"]
+        if failure is None:
+            continue
+        what = f"stage {failure['stage']} {failure['reason']}"
+        if "event" in failure:
+            what += f" ({failure['event']})"
+        counts[what] = counts.get(what, 0) + 1
+    return "; ".join(f"{what} x{n}" for what, n in sorted(counts.items())) or "none"
+
+
+def table(task: str, rows: dict[str, dict]) -> str:
+    """The markdown table: variant, success rate, the paper's figure, failures by stage."""
+    paper = PAPER_TABLE_I.get(task, {})
+    lines = ["| variant | success | successes / trials | paper (real FR3) | failures (stage reached, reason) |",
+             "|---|---:|---:|---:|---|"]
+    for variant, results in rows.items():
+        wins, trials = sum(results["success"]), len(results["success"])
+        reference = f"{paper[variant]:.2f} %" if variant in paper else "-"
+        lines.append(f"| {variant} | {100 * results['success_rate']:.2f} % | {wins} / {trials} "
+                     f"| {reference} | {failure_cells(results)} |")
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--task", default="keyboard")
+    parser.add_argument("--variants", default="dp,tfdp",
+                        help=f"comma-separated, from {','.join(VARIANTS)}")
+    parser.add_argument("--seeds", type=int, default=24, help="evaluation trials per variant")
+    parser.add_argument("--preset", default="quick", help="policy / training preset")
+    parser.add_argument("--sampler", default=None, choices=("ddpm", "ddim", "flow"))
+    parser.add_argument("--steps", type=int, default=None, help="training steps (default: the preset's)")
+    parser.add_argument("--seed", type=int, default=0, help="training seed")
+    parser.add_argument("--data-root", default="data", help="where demonstrations are cached")
+    parser.add_argument("--out", default=None, help="default: runs/replicate_<task>_<preset>")
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown or not variants:
+        print(f"error: --variants must be a comma-separated subset of {VARIANTS}, got {args.variants!r}",
+              file=sys.stderr)
+        return 2
+    out = args.out or os.path.join("runs", f"replicate_{args.task}_{args.preset}")
+    os.makedirs(out, exist_ok=True)
+    rows = {}
+    for variant in variants:
+        flags = ["--task", args.task, "--variant", variant, "--preset", args.preset,
+                 "--eval-seeds", f"0-{args.seeds - 1}", "--seed", str(args.seed),
+                 "--data-root", args.data_root, "--out", os.path.join(out, variant)]
+        if args.sampler:
+            flags += ["--sampler", args.sampler]
+        if args.steps:
+            flags += ["--steps", str(args.steps)]
+        print(f"== {variant}: python -m experiments.train {' '.join(flags)}", file=sys.stderr, flush=True)
+        code, results = train.run(train.parse_args(flags))
+        if code != 0:
+            return code
+        rows[variant] = results
+        with open(os.path.join(out, "replicate.json"), "w") as f:
+            json.dump({"task": args.task, "preset": args.preset, "variants": rows}, f, indent=2)
+    markdown = table(args.task, rows)
+    with open(os.path.join(out, "table.md"), "w") as f:
+        f.write(markdown + "\n")
+    print(markdown)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
