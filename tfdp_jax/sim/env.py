@@ -6,7 +6,7 @@ target in the base frame and a gripper command in [0, 1] (0 open, 1 closed). It
 1. sanitises the action: a non-finite action holds the previous target, and the target is clipped
    to the workspace box ``[action_low, action_high]`` (both counted in ``metrics``);
 2. turns it into joint commands by differential IK (``controller.ik_command``);
-3. runs ``substeps`` physics steps (``physics.physics_step``), the servo targets ramping linearly from the previous command to
+3. runs ``substeps`` physics steps (``mjx.step``), the servo targets ramping linearly from the previous command to
    the new one, and lets the task watch every substep (``_after_substep``: key presses, grasps);
 4. marks the episode failed and keeps the previous physics state if the new one is not finite;
 5. lets the task update ``success``, ``failed`` and ``stage`` (``_evaluate``).
@@ -26,7 +26,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from tfdp_jax.sim import controller, fr3, physics, scene
+from tfdp_jax.sim import controller, fr3, scene
 
 MAX_EVENTS = 16
 
@@ -104,7 +104,6 @@ class Env:
         if int(image_size) < 1:
             raise ValueError(f"image_size must be a positive int, got {image_size}")
         self.mj_model = scene.build_model(objects_xml, timestep=timestep)
-        physics.check_supported(self.mj_model)
         self.mjx_model = mjx.put_model(self.mj_model)
         self.arm = controller.ArmIndex.from_model(self.mj_model)
         self.controller_config = controller_config
@@ -153,7 +152,7 @@ class Env:
             **task_info,
         )
         model = self.model_of(info)
-        data = mjx.camlight(model, physics.kinematics(model, data))
+        data = mjx.camlight(model, mjx.kinematics(model, data))
         zero = jnp.zeros((), jnp.int32)
         return State(
             data=data,
@@ -191,7 +190,7 @@ class Env:
             alpha = (k + 1.0) / self.substeps
             ctrl = s.data.ctrl.at[self.arm.arm_actuators].set(q_prev + alpha * (q_next - q_prev))
             ctrl = ctrl.at[self.arm.finger_actuators].set(fingers)
-            s = s.replace(data=physics.physics_step(self.model_of(s.info), s.data.replace(ctrl=ctrl)))
+            s = s.replace(data=mjx.step(self.model_of(s.info), s.data.replace(ctrl=ctrl)))
             return self._after_substep(s), None
 
         # Unrolled: XLA:CPU runs a loop of physics steps nested in the caller's scan ~50x slower.

@@ -1,0 +1,182 @@
+"""The keyboard task: expert success, rules, batching, cameras and the two-hover ambiguity.
+
+One compiled single-env rollout (with 32x32 images, any action sequence) is shared by most tests;
+on CPU, looping it over seeds is faster than vmapping MJX. A short vmapped run checks batching.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tfdp_jax.sim import demos, expert, fr3, make_env
+from tfdp_jax.sim.tasks import keyboard
+from tfdp_jax.trace import project
+
+SEEDS = 40
+BATCH = 4
+BATCH_STEPS = 10
+IMAGE = 32
+
+
+@pytest.fixture(scope="module")
+def env():
+    return make_env("keyboard", image_size=IMAGE)
+
+
+@pytest.fixture(scope="module")
+def keys():
+    return jax.random.split(jax.random.PRNGKey(0), SEEDS)
+
+
+@pytest.fixture(scope="module")
+def single_rollout(env):
+    return jax.jit(lambda state, actions: demos.rollout(env, state, actions, render=True))
+
+
+@pytest.fixture(scope="module")
+def reset_and_plan(env):
+    def fn(rng):
+        k_reset, k_plan = jax.random.split(rng)
+        state = env.reset(k_reset)
+        plan = env.expert_plan(state, k_plan)
+        return state, plan, demos.plan_actions(plan, env.max_steps)
+
+    return jax.jit(fn)
+
+
+@pytest.fixture(scope="module")
+def single_runs(env, keys, single_rollout, reset_and_plan):
+    runs = []
+    for k in keys:
+        state, plan, actions = reset_and_plan(k)
+        final, traj = single_rollout(state, actions)
+        runs.append((jax.device_get(final), jax.device_get(traj), jax.device_get(plan)))
+    return runs
+
+
+@pytest.fixture(scope="module")
+def batch(single_runs):
+    """The single runs stacked along a leading episode axis."""
+    return jax.tree.map(lambda *xs: np.stack(xs), *[(f, t) for f, t, _ in single_runs])
+
+
+def test_expert_succeeds_on_at_least_95_percent_of_40_seeds(batch):
+    final, _ = batch
+    assert np.mean(final.success) >= 0.95, final.events[~final.success]
+
+
+def test_successful_episodes_pressed_exactly_space_delete_space(env, batch):
+    final, traj = batch
+    ok = final.success
+    np.testing.assert_array_equal(final.event_count[ok], 3)
+    np.testing.assert_array_equal(final.events[ok, :3], np.tile([0, 1, 0], (ok.sum(), 1)))
+    assert np.all(final.stage[ok] == 3)
+    # ended within 3 cm of home, with physics and actions clean
+    end = traj["ee_pos"][:, -1]
+    assert np.all(np.linalg.norm(end[ok] - env.home_tcp, axis=1) < 0.03)
+    assert np.all(final.metrics["physics_nan"] == 0) and np.all(final.metrics["action_nan"] == 0)
+
+
+def test_keyboard_pose_is_randomised_within_bounds(env, keys):
+    infos = jax.device_get(jax.vmap(lambda k: env.reset(k).info)(keys))
+    xy, yaw = infos["keyboard_xy"], infos["keyboard_yaw"]
+    center = np.asarray(keyboard.DEFAULT_CONFIG["keyboard_center"])
+    assert np.all(np.abs(xy - center) <= 0.02 + 1e-6) and np.std(xy[:, 0]) > 0.005
+    assert np.all(np.abs(yaw) <= np.deg2rad(5) + 1e-6) and np.std(yaw) > 0.01
+
+
+def test_vmapped_envs_equal_single_env_runs(env, keys, reset_and_plan, single_runs):
+    states, _, actions = jax.vmap(reset_and_plan)(keys[:BATCH])
+    run = jax.jit(jax.vmap(lambda s, a: demos.rollout(env, s, a, render=False)))
+    final, traj = jax.device_get(run(states, actions[:, :BATCH_STEPS]))
+    for i, (_, single, _) in enumerate(single_runs[:BATCH]):
+        np.testing.assert_allclose(traj["ee_pos"][i], single["ee_pos"][:BATCH_STEPS], atol=1e-4)
+        np.testing.assert_array_equal(traj["event_count"][i], single["event_count"][:BATCH_STEPS])
+        np.testing.assert_array_equal(traj["stage"][i], single["stage"][:BATCH_STEPS])
+
+
+def _window_close(ee, imgs, t1, t2, steps=3):
+    pos = np.abs(ee[t1 - steps + 1: t1 + 1] - ee[t2 - steps + 1: t2 + 1]).max() < 0.005
+    diff = np.abs(imgs[t1 - steps + 1: t1 + 1].astype(int) - imgs[t2 - steps + 1: t2 + 1].astype(int))
+    return pos and diff.mean() < 3.0
+
+
+def test_every_demo_has_two_identical_hovers_with_different_futures(env, single_runs):
+    horizon = int(round(2.0 / env.control_dt))
+    for final, traj, plan in single_runs:
+        if not final.success:
+            continue
+        length = int(np.ceil(plan.ends[-1]))
+        ee = traj["ee_pos"][:length]
+        imgs = np.concatenate([traj[n][:length] for n in env.camera_names], axis=-1)
+        found = False
+        for t1 in range(2, length - horizon):
+            for t2 in range(t1 + horizon, length - horizon):
+                if np.abs(ee[t1] - ee[t2]).max() > 0.005:
+                    continue
+                apart = np.linalg.norm(ee[t1 + horizon] - ee[t2 + horizon]) > 0.1
+                if apart and _window_close(ee, imgs, t1, t2):
+                    found = True
+                    break
+            if found:
+                break
+        assert found, "no pair of coinciding observation windows with diverging futures"
+
+
+def test_projected_tcp_lands_on_a_gripper_pixel(env, reset_and_plan):
+    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
+    gripper = {env.mj_model.geom(n).id for n in fr3.GRIPPER_GEOMS}
+    render = jax.jit(lambda s, name: env.render(s, env.camera(s, name))[2], static_argnums=1)
+    for name in ("global", "side"):
+        camera = env.camera(state, name)
+        uv, _, valid = project(camera, env.tcp_pos(state)[None])
+        u, v = np.round(np.asarray(uv[0])).astype(int)
+        geom_id = np.asarray(render(state, name))
+        assert valid[0] and 0 <= u < IMAGE and 0 <= v < IMAGE
+        assert int(geom_id[v, u]) in gripper, (name, u, v, geom_id[v, u])
+
+
+def _scripted(env, points, seconds):
+    """Actions (max_steps, 4) through ``points`` (grip closed), without jitter."""
+    points = jnp.asarray(points, jnp.float32)
+    waypoints = jnp.concatenate([points, jnp.ones((points.shape[0], 1))], axis=1)
+    steps = jnp.asarray(seconds, jnp.float32) / env.control_dt
+    plan = expert.jittered_plan(jax.random.PRNGKey(0), waypoints, steps, jnp.zeros_like(steps), 0.0)
+    return demos.plan_actions(plan, env.max_steps)
+
+
+def _press_script(env, state, key_order):
+    centers = np.asarray(env.key_centers(state.info))
+    points = [env.home_tcp]
+    for key in key_order:
+        hover = centers[key] + [0, 0, 0.06]
+        press = centers[key] - [0, 0, 0.012]
+        points += [hover, hover, press, press, hover]
+    points.append(env.home_tcp)
+    seconds = [2.0, 0.3, 0.6, 0.3, 0.6] + [1.0, 0.3, 0.6, 0.3, 0.6] * (len(key_order) - 1) + [1.5]
+    return _scripted(env, np.stack(points), seconds)
+
+
+@pytest.mark.parametrize("order, code", [((2,), [2]), ((1, 0), [1, 0]), ((0, 1, 0, 0), [0, 1, 0, 0])])
+def test_wrong_presses_fail_the_episode(env, single_rollout, order, code):
+    state = jax.jit(env.reset)(jax.random.PRNGKey(5))
+    final, _ = single_rollout(state, _press_script(env, state, order))
+    assert bool(final.failed) and not bool(final.success)
+    np.testing.assert_array_equal(np.asarray(final.events[: len(code)]), code)
+
+
+def test_nan_and_out_of_box_actions_are_held_clipped_and_counted(env, single_rollout):
+    state = jax.jit(env.reset)(jax.random.PRNGKey(6))
+    target = np.array([0.45, 0.1, 0.25, 1.0], np.float32)
+    actions = np.tile(target, (env.max_steps, 1))
+    actions[40:45] = np.nan
+    actions[60:63] = [0.45, 0.1, 2.0, 1.0]  # far above the workspace box
+    final, traj = single_rollout(state, jnp.asarray(actions))
+    assert int(final.metrics["action_nan"]) == 5 and int(final.metrics["action_clipped"]) == 3
+    ee = np.asarray(traj["ee_pos"])
+    assert np.abs(ee[45] - target[:3]).max() < 0.005  # the NaN steps held the previous target
+    assert ee[63, 2] < env.action_high[2] + 0.01  # the clipped target stayed in the box
+    assert np.linalg.norm(ee[-1] - target[:3]) < 0.005  # the controller reached the target
+    # no press and the time limit ran out: failed at stage 0
+    assert bool(final.failed) and int(final.stage) == 0 and int(final.event_count) == 0
