@@ -41,7 +41,6 @@ class ArmIndex:
     dof: np.ndarray  # (7,) dof addresses
     finger_qpos: np.ndarray  # (2,)
     tcp_site: int
-    hand_body: int
     arm_actuators: np.ndarray  # (7,)
     finger_actuators: np.ndarray  # (2,)
 
@@ -53,7 +52,6 @@ class ArmIndex:
             dof=np.array([joint(n).dofadr[0] for n in fr3.ARM_JOINTS]),
             finger_qpos=np.array([joint(n).qposadr[0] for n in fr3.FINGER_JOINTS]),
             tcp_site=model.site("tcp").id,
-            hand_body=model.body("hand").id,
             arm_actuators=np.array([model.actuator(f"act_{n}").id for n in fr3.ARM_JOINTS]),
             finger_actuators=np.array([model.actuator(f"act_finger{k}").id for k in (1, 2)]),
         )

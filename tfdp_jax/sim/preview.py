@@ -48,6 +48,5 @@ def preview_sheet(episode: dict, path: str, columns: int = 5, camera_names=("glo
     side.set_ylabel("TCP (m)")
     side.legend(fontsize=8)
     fig.colorbar(sc, ax=top, label="step")
-    fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
