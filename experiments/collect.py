@@ -1,7 +1,7 @@
 """Collect scripted expert demonstrations in MJX.
 
     python -m experiments.collect --task keyboard --episodes 30 --out data/keyboard \
-        [--seed S] [--image-size 128] [--batch-size 8] [--preview]
+        [--seed S] [--image-size 128] [--batch-size B] [--preview]
 
 Batched expert rollouts (one jitted, vmapped scan per batch); only successful episodes are kept
 and written as ``episode_NNN.npz`` plus ``meta.json``. ``--preview`` writes ``preview.png`` (the
@@ -25,10 +25,11 @@ def parse_args(argv=None):
     parser.add_argument("--out", required=True, help="dataset folder")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--image-size", type=int, default=128)
-    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--batch-size", type=int, default=None,
+                        help="episodes per vmapped rollout (default: 8 on a GPU, 1 on the CPU)")
     parser.add_argument("--preview", action="store_true", help="write preview.png of episode 0")
     args = parser.parse_args(argv)
-    if args.episodes < 1 or args.batch_size < 1 or args.image_size < 1:
+    if args.episodes < 1 or (args.batch_size or 1) < 1 or args.image_size < 1:
         parser.error("--episodes, --batch-size and --image-size must be positive")
     return args
 

@@ -35,9 +35,7 @@ from tfdp_jax.training import NonFiniteLossError, train
 
 TASK_DEMOS = {"keyboard": 30}
 """The paper's demonstrations per task (30 for place-cube and keyboard, 50 for drawers)."""
-SMOKE_EPISODES, SMOKE_EVAL_SEEDS = 2, "0-1"
-COLLECT_BATCH = 8
-"""Expert episodes per vmapped collection rollout."""
+SMOKE_EPISODES, SMOKE_EVAL_SEEDS = 1, "0"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -159,7 +157,7 @@ def task_dataset(args: argparse.Namespace) -> str:
 
     try:
         meta = collect_demos(args.task, episodes, data_dir, seed=args.seed, image_size=image_size,
-                             batch_size=min(COLLECT_BATCH, episodes), progress=progress)
+                             progress=progress)
     finally:
         bar.close()
     if meta["succeeded"] < episodes:

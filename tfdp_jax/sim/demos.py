@@ -61,6 +61,13 @@ def expert_episode(env: Env, rng: jax.Array, render: bool = True):
     return final, trajectory, plan, env.camera(state, "global")
 
 
+def default_batch_size() -> int:
+    """Episodes per collection rollout: 8 on an accelerator; 1 on the CPU, where the vmapped
+    physics (``mjx.kinematics`` under ``vmap``) cost ~100x a single env's per env-step on the
+    2-core development machine while an unbatched 180-step episode ran in ~0.4 s."""
+    return 1 if jax.default_backend() == "cpu" else 8
+
+
 def write_episode(path: str, arrays: dict) -> None:
     """Writes ``arrays`` to ``path`` (.npz) atomically: a temporary file, then ``os.replace``."""
     tmp = f"{path}.tmp.npz"
@@ -74,7 +81,7 @@ def collect_demos(
     out_dir: str,
     seed: int = 0,
     image_size: int = 128,
-    batch_size: int = 8,
+    batch_size: Optional[int] = None,
     max_attempts: Optional[int] = None,
     progress: Optional[Callable[[dict], None]] = None,
     **env_options,
@@ -87,7 +94,7 @@ def collect_demos(
       out_dir: the dataset folder (created).
       seed: PRNG seed; batch ``b`` uses ``fold_in(PRNGKey(seed), b)``.
       image_size: camera image side (pixels).
-      batch_size: episodes per jitted, vmapped rollout.
+      batch_size: episodes per jitted, vmapped rollout (default ``default_batch_size()``).
       max_attempts: stop after this many rollouts (default 2 * episodes + batch_size).
       progress: called after each batch with dict(batch, attempted, succeeded, elapsed_s, eta_s).
       **env_options: passed to ``make_env``.
@@ -97,6 +104,7 @@ def collect_demos(
     """
     from tfdp_jax.sim import make_env
 
+    batch_size = batch_size or default_batch_size()
     if episodes < 1 or batch_size < 1:
         raise ValueError(f"episodes and batch_size must be >= 1, got {episodes} and {batch_size}")
     env = make_env(task, image_size=image_size, **env_options)
