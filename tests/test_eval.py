@@ -39,8 +39,8 @@ def runner():
 
 @pytest.fixture(scope="module")
 def pair(short_env, runner):
-    """The smoke policy's rollouts of seeds (3, 11) in one compiled call."""
-    evaluation = compile_evaluation(short_env, runner, 2)
+    """The smoke policy's rollouts of seeds (3, 11) in one compiled call, vmapped in lockstep."""
+    evaluation = compile_evaluation(short_env, runner, 2, over_seeds="vmap")
     return evaluation, evaluation(runner, [3, 11], sampler_rng_seed=5)
 
 
@@ -76,7 +76,8 @@ def test_the_evaluation_is_one_compiled_call_that_replans_in_a_branch(short_env,
     assert rollouts.tcp_path.shape == (2, SHORT_STEPS, 3) and rollouts.actions.shape == (2, SHORT_STEPS, 4)
     assert rollouts.events.shape == (2, MAX_EVENTS) and rollouts.frames is None
     # the policy (its convolutions) sits in a lax.cond branch, not in a select run every step
-    jaxpr = jax.make_jaxpr(make_rollout(short_env))(runner, jnp.zeros((2,), jnp.int32), jnp.int32(0))
+    jaxpr = jax.make_jaxpr(make_rollout(short_env, over_seeds="vmap"))(
+        runner, jnp.zeros((2,), jnp.int32), jnp.int32(0))
     assert _cond_branches_with(jaxpr.jaxpr, "conv_general_dilated") >= 1
     with pytest.raises(ValueError, match=r"seeds must have shape \(2,\)"):
         evaluation(runner, [1, 2, 3])
@@ -84,7 +85,7 @@ def test_the_evaluation_is_one_compiled_call_that_replans_in_a_branch(short_env,
 
 def test_vmapped_seeds_equal_their_single_seed_rollouts(short_env, runner, pair):
     _, rollouts = pair
-    single = compile_evaluation(short_env, runner, 1)
+    single = compile_evaluation(short_env, runner, 1, over_seeds="map")
     for i, seed in enumerate([3, 11]):
         alone = single(runner, [seed], sampler_rng_seed=5)
         for name in ("success", "failed", "stage", "events", "event_count", "steps"):

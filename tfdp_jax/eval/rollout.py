@@ -9,7 +9,11 @@ never on which other seeds share the batch. Control step t = 0 .. T - 1 (T = env
     a_t, r_{t+1} = runner.step(r_t, o_t, key_t) trace + field update; re-plans every n steps
     x_{t+1} = x_t if done(x_t) else env.step(x_t, a_t)
 
-as a ``lax.scan`` over control steps of one episode, ``vmap``ped over seeds. The runner's step
+as a ``lax.scan`` over control steps of one episode, ``vmap``ped over seeds on an accelerator.
+On the CPU the seeds are mapped instead (``lax.map``: one after the other, still one compiled
+program), because MJX's physics under ``vmap`` cost ~100x a single env's per env-step on the
+2-core development machine (27 ms against 0.3 ms for ``mjx.step`` of the keyboard scene).
+``over_seeds`` overrides the choice. Under ``vmap`` the runner's step
 counter starts at 0 in every episode and advances by one per step, so ``vmap`` leaves it unbatched
 and the runner's re-planning ``lax.cond`` stays a branch that all seeds take together every
 n_action_steps, not a select that would run the policy at every step. A finished episode
@@ -84,14 +88,28 @@ def episode_keys(seeds: jax.Array, sampler_rng_seed: int) -> tuple[jax.Array, ja
             fold(jax.random.PRNGKey(sampler_rng_seed), seeds))
 
 
-def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = False) -> Callable:
+OVER_SEEDS = ("vmap", "map")
+
+
+def default_over_seeds() -> str:
+    """'map' on the CPU (vmapped MJX is ~100x slower per env there), 'vmap' on accelerators."""
+    return "map" if jax.default_backend() == "cpu" else "vmap"
+
+
+def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = False,
+                 over_seeds: str | None = None) -> Callable:
     """The pure evaluation ``rollout(runner, seeds int32[N], sampler_rng_seed int32[]) -> Rollouts``.
 
     Args:
       env: a ``tfdp_jax.sim.Env``.
       runner_axes: None if one runner serves all seeds, 0 if the runner is batched per seed.
       record_frames: also return the first seed's global view at every step.
+      over_seeds: 'vmap' (episodes in lockstep) or 'map' (one after the other in the same
+        program); default ``default_over_seeds()``.
     """
+    over_seeds = over_seeds or default_over_seeds()
+    if over_seeds not in OVER_SEEDS:
+        raise ValueError(f"over_seeds must be one of {OVER_SEEDS}, got {over_seeds!r}")
     num_steps = env.max_steps
 
     def episode(runner, reset_key, sampler_key):
@@ -113,8 +131,13 @@ def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = F
 
     def rollout(runner, seeds, sampler_rng_seed):
         reset_keys, sampler_keys = episode_keys(seeds, sampler_rng_seed)
-        states, cameras, tcp, actions, frames = jax.vmap(episode, in_axes=(runner_axes, 0, 0))(
-            runner, reset_keys, sampler_keys)
+        if over_seeds == "vmap":
+            outputs = jax.vmap(episode, in_axes=(runner_axes, 0, 0))(runner, reset_keys, sampler_keys)
+        elif runner_axes is None:
+            outputs = jax.lax.map(lambda keys: episode(runner, *keys), (reset_keys, sampler_keys))
+        else:
+            outputs = jax.lax.map(lambda args: episode(*args), (runner, reset_keys, sampler_keys))
+        states, cameras, tcp, actions, frames = outputs
         return Rollouts(
             seeds=seeds, success=states.success, failed=states.failed, stage=states.stage,
             events=states.events, event_count=states.event_count, steps=states.t,
@@ -153,7 +176,7 @@ class CompiledEvaluation:
 def compile_evaluation(env, runner, num_seeds: int, **options) -> CompiledEvaluation:
     """Lowers and compiles the rollout of ``num_seeds`` seeds for ``runner``'s shapes.
 
-    ``options``: runner_axes, record_frames (see ``make_rollout``).
+    ``options``: runner_axes, record_frames, over_seeds (see ``make_rollout``).
     """
     if num_seeds < 1:
         raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
@@ -178,7 +201,7 @@ def evaluate(env, runner, seeds: Sequence[int], *, sampler_rng_seed: int = 0,
       sampler_rng_seed: the root of the sampler's noise.
       record_frames: return the first seed's global view at every step (for a video).
       progress: called with 'compiling', 'running' and 'done'.
-      options: runner_axes (see ``make_rollout``).
+      options: runner_axes, over_seeds (see ``make_rollout``).
 
     Returns:
       Rollouts, with compile_seconds and run_seconds.

@@ -63,8 +63,9 @@ PAPER = TrainConfig()
 SMOKE = TrainConfig(batch_size=8, num_steps=50, warmup_steps=10, checkpoint_every=50, log_every=10)
 """A pipeline check of a few dozen steps."""
 
-QUICK = TrainConfig(batch_size=16, num_steps=2000, warmup_steps=100, learning_rate=3e-4,
-                    checkpoint_every=500, log_every=50)
-"""A short CPU run to go with the quick policy preset (the lead sizes it for the 2-core machine)."""
+QUICK = TrainConfig(batch_size=8, num_steps=800, warmup_steps=50, learning_rate=3e-4,
+                    checkpoint_every=200, log_every=20)
+"""A CPU run with the quick policy preset: ~1.1 s per step on the 2-core machine (measured with
+``benchmarks/train_bench.py``), so ~15 min of training."""
 
 PRESETS = {"paper": PAPER, "smoke": SMOKE, "quick": QUICK}
