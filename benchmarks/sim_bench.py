@@ -8,6 +8,8 @@ Usage (from the repository root; runs unchanged on CPU and GPU):
 For each batch B (envs vmapped in one jitted call):
 - ``physics``: a ``lax.scan`` of ``steps * substeps`` raw ``mjx.step`` calls on the keyboard
   scene; reports physics steps per second summed over the batch.
+- ``physics (no vmap)``, batch 1 only: the same scan for one env without ``vmap``, the baseline
+  that shows what ``vmap`` costs MJX on the CPU.
 - ``control``: a ``lax.scan`` of ``steps`` control steps, each rendering the three cameras
   (``env.observe``) and then stepping the env (IK + ``substeps`` physics steps) towards a fixed
   target; reports control steps per second summed over the batch (and frames = 3 x that).
@@ -42,6 +44,15 @@ def physics_call(env, batch: int, steps: int):
     return lambda: run(data).qpos
 
 
+def single_physics_call(env, batch: int, steps: int):
+    """The baseline: one env, no ``vmap`` (``batch`` is ignored; it is 1)."""
+    model = env.mjx_model
+    data = env.reset(jax.random.PRNGKey(0)).data
+    run = jax.jit(lambda d: jax.lax.scan(lambda d, _: (mjx.step(model, d), None), d, None,
+                                         length=steps)[0])
+    return lambda: run(data).qpos
+
+
 def control_call(env, batch: int, steps: int):
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
     target = jnp.asarray(np.append(env.home_tcp + np.array([0.1, 0.05, -0.2]), 1.0), jnp.float32)
@@ -69,17 +80,19 @@ def main(argv=None) -> None:
 
     env = make_env("keyboard", image_size=args.image_size)
     rows = []
-    print(f"{'what':8s} {'batch':>6s} {'per s':>12s} {'ms/call':>10s} {'first call s':>13s}")
+    print(f"{'what':17s} {'batch':>6s} {'per s':>12s} {'ms/call':>10s} {'first call s':>13s}")
     for batch in batches:
-        for what, make, per_call in (("physics", physics_call, steps * env.substeps),
-                                     ("control", control_call, steps)):
+        cases = [("physics", physics_call, steps * env.substeps), ("control", control_call, steps)]
+        if batch == 1:
+            cases.insert(0, ("physics (no vmap)", single_physics_call, steps * env.substeps))
+        for what, make, per_call in cases:
             call = make(env, batch, per_call)
             first = compile_seconds(call)
             timing = time_call(call, rounds=3, min_round_seconds=0.5)
             rate = batch * per_call / timing["median"]
             rows.append(dict(what=what, batch=batch, steps_per_call=per_call, per_second=rate,
                              ms_per_call=1e3 * timing["median"], first_call_s=first))
-            print(f"{what:8s} {batch:6d} {rate:12.1f} {1e3 * timing['median']:10.1f} {first:13.1f}", flush=True)
+            print(f"{what:17s} {batch:6d} {rate:12.1f} {1e3 * timing['median']:10.1f} {first:13.1f}", flush=True)
     result = dict(meta=run_meta(image_size=args.image_size, substeps=env.substeps,
                                 timestep=float(env.mj_model.opt.timestep), cameras=3),
                   units=dict(physics="physics steps / s (all envs)",
