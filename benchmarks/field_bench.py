@@ -15,7 +15,7 @@ naive / separable and the paper's ~1.2 ms / separable.
 (A plain vmap of the naive sum at batch 256 took XLA minutes to compile on an H100; the chunked
 map compiles in seconds and computes the same T·H·W exponentials per frame.)
 
-    python benchmarks/field_bench.py [--quick] [--json FILE]
+    python -m benchmarks.field_bench [--quick] [--json FILE]
 
 The same command runs on CPU and GPU (JAX picks the default backend).
 """
@@ -23,17 +23,14 @@ The same command runs on CPU and GPU (JAX picks the default backend).
 from __future__ import annotations
 
 import argparse
-import datetime
 import functools
 import json
-import os
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks.timing import compile_seconds, run_meta, time_call
 from tfdp_jax.trace import accumulate_field, gaussian_field
 
 PAPER_FIELD_US = 1200.0  # the paper's reported field rendering time per frame (~1.2 ms)
@@ -59,25 +56,6 @@ def numpy_field(uv, valid, height, width, sigma):
     return np.sum(valid * np.exp(-d2 / np.float32(2.0 * sigma**2)), axis=-1)
 
 
-def round_seconds(call, rounds: int, min_round_seconds: float) -> tuple[float, list[float]]:
-    """The first call's time (compilation), and the mean time of one ``call()`` in each round."""
-    start = time.perf_counter()
-    jax.block_until_ready(call())
-    first = time.perf_counter() - start
-    start = time.perf_counter()
-    jax.block_until_ready(call())
-    once = time.perf_counter() - start
-    calls = max(1, int(min_round_seconds / max(once, 1e-9)))
-    times = []
-    for _ in range(rounds):
-        start = time.perf_counter()
-        for _ in range(calls):
-            out = call()
-        jax.block_until_ready(out)
-        times.append((time.perf_counter() - start) / calls)
-    return first, times
-
-
 def bench_config(size, points, batch, args, rng):
     uv = rng.uniform(0, size - 1, size=(batch, points, 2)).astype(np.float32)
     valid = np.ones((batch, points), bool)
@@ -85,10 +63,10 @@ def bench_config(size, points, batch, args, rng):
     row = {"size": size, "points": points, "batch": batch}
 
     def time_it(name, call, frames=batch):
-        first, times = round_seconds(call, args.rounds, args.min_round_seconds)
-        row[f"{name}_first_call_s"] = first
-        row[f"{name}_median_us"] = 1e6 * statistics.median(times) / frames
-        return 1e6 * min(times) / frames
+        row[f"{name}_first_call_s"] = compile_seconds(call)
+        times = time_call(call, args.rounds, args.min_round_seconds)
+        row[f"{name}_median_us"] = 1e6 * times["median"] / frames
+        return 1e6 * times["best"] / frames
 
     field = functools.partial(gaussian_field, height=size, width=size, sigma=SIGMA)
     separable = jax.jit(jax.vmap(field))
@@ -147,14 +125,9 @@ def main() -> None:
     if args.quick:
         args.sizes, args.points, args.batches = [128], [100, 300], [1, 256]
 
-    device = jax.devices()[0]
-    meta = {"date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "backend": jax.default_backend(), "device": device.device_kind,
-            "cpu_count": os.cpu_count(), "load_average_1min": os.getloadavg()[0],
-            "jax": jax.__version__, "sigma": SIGMA,
-            "paper_field_us": PAPER_FIELD_US, "naive_chunk_elements": args.naive_chunk_elements,
-            "rounds": args.rounds,
-            "unit": "microseconds per frame; *_us best of rounds, *_median_us median"}
+    meta = run_meta(benchmark="field_bench", sigma=SIGMA, paper_field_us=PAPER_FIELD_US,
+                    naive_chunk_elements=args.naive_chunk_elements, rounds=args.rounds,
+                    unit="microseconds per frame; *_us best of rounds, *_median_us median")
     print(f"# field_bench {meta['date_utc']} on {meta['backend']} ({meta['device']}, "
           f"{meta['cpu_count']} CPUs, load {meta['load_average_1min']:.1f}), jax {meta['jax']}, "
           f"sigma {SIGMA}")

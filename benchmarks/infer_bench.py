@@ -7,7 +7,7 @@ the encoders and the sampler's denoising loop. The policy has the paper's networ
 per stream, UNet (512, 1024, 2048)) with random weights: latency does not depend on their values.
 It also times the trace update alone (``Runner.frame``), the paper's "field rendering" share.
 
-    python benchmarks/infer_bench.py [--variants dp tfdp] [--samplers ddpm ddim]
+    python -m benchmarks.infer_bench [--variants dp tfdp] [--samplers ddpm ddim]
         [--dtypes float32 bfloat16] [--image-size 128] [--json FILE]
 
 The same command runs on CPU and GPU. It prints milliseconds per chunk and tfdp's overhead
@@ -19,18 +19,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from timing import compile_seconds, run_meta, time_call  # noqa: E402
-
-from tfdp_jax.policy import PAPER, Normalizer, Policy, Runner  # noqa: E402
-from tfdp_jax.trace import Camera  # noqa: E402
+from benchmarks.timing import compile_seconds, run_meta, time_call
+from tfdp_jax.policy import PAPER, Normalizer, Policy, Runner
+from tfdp_jax.trace import Camera
 
 SAMPLERS = {"ddpm": ("ddpm", None), "ddim": ("ddim", 10)}
 """Name -> (kind, inference steps): DDPM-100 and DDIM-10 as the paper."""

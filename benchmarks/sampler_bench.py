@@ -12,7 +12,7 @@ It reports, in microseconds:
             the same shape, the fixed cost of launching a jitted function;
 and the compile time of the first call (s). All samplers use K = 100 training steps.
 
-    python benchmarks/sampler_bench.py [--quick] [--json FILE]
+    python -m benchmarks.sampler_bench [--quick] [--json FILE]
 
 The same command runs on CPU and GPU (JAX picks the default backend).
 """
@@ -20,15 +20,12 @@ The same command runs on CPU and GPU (JAX picks the default backend).
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import os
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 
+from benchmarks.timing import compile_seconds, run_meta, time_call
 from tfdp_jax.diffusion import make_sampler
 
 SAMPLERS = {
@@ -43,27 +40,10 @@ def trivial_denoiser(x, t):
     return jnp.tanh(x)
 
 
-def round_seconds(call, rounds: int, min_round_seconds: float) -> list[float]:
-    """The mean time of one `call()` in each of `rounds` rounds (the caller warmed it up)."""
-    start = time.perf_counter()
-    jax.block_until_ready(call())
-    once = time.perf_counter() - start
-    calls = max(1, int(min_round_seconds / max(once, 1e-9)))
-    times = []
-    for _ in range(rounds):
-        start = time.perf_counter()
-        for _ in range(calls):
-            out = call()
-        jax.block_until_ready(out)
-        times.append((time.perf_counter() - start) / calls)
-    return times
-
-
-def compile_and_time(fn, arg, args) -> tuple[float, list[float]]:
-    start = time.perf_counter()
-    jax.block_until_ready(fn(arg))
-    compile_s = time.perf_counter() - start
-    return compile_s, round_seconds(lambda: fn(arg), args.rounds, args.min_round_seconds)
+def compile_and_time(fn, arg, args) -> tuple[float, dict]:
+    """(first call's seconds, ``time_call`` of the compiled call)."""
+    return (compile_seconds(lambda: fn(arg)),
+            time_call(lambda: fn(arg), args.rounds, args.min_round_seconds))
 
 
 def bench_config(name, batch, steps, dispatch_us, args) -> dict:
@@ -72,11 +52,11 @@ def bench_config(name, batch, steps, dispatch_us, args) -> dict:
     shape = (batch, args.horizon, args.action_dim)
     sample = jax.jit(lambda rng: sampler.sample(trivial_denoiser, rng, shape))
     compile_s, times = compile_and_time(sample, jax.random.key(0), args)
-    call_us = 1e6 * min(times)
+    call_us = 1e6 * times["best"]
     return {
         "sampler": name, "batch": batch, "steps": steps,
         "denoiser_evaluations": 2 * steps if name == "flow_heun" else steps,
-        "call_us": call_us, "call_median_us": 1e6 * statistics.median(times),
+        "call_us": call_us, "call_median_us": 1e6 * times["median"],
         "dispatch_us": dispatch_us, "per_step_us": (call_us - dispatch_us) / steps,
         "compile_s": compile_s,
     }
@@ -86,7 +66,7 @@ def dispatch_us(batch, args) -> float:
     x = jnp.zeros((batch, args.horizon, args.action_dim), jnp.float32)
     t = jnp.zeros((batch,), jnp.int32)
     _, times = compile_and_time(jax.jit(lambda x: trivial_denoiser(x, t)), x, args)
-    return 1e6 * min(times)
+    return 1e6 * times["best"]
 
 
 def format_table(rows) -> str:
@@ -114,15 +94,10 @@ def main() -> None:
     if args.quick:
         args.batches, args.steps = [32], [10]
 
-    device = jax.devices()[0]
-    meta = {
-        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "backend": jax.default_backend(), "device": device.device_kind,
-        "cpu_count": os.cpu_count(), "load_average_1min": os.getloadavg()[0],
-        "jax": jax.__version__, "num_train_steps": 100,
-        "event_shape": [args.horizon, args.action_dim], "rounds": args.rounds,
-        "unit": "microseconds; call_us best of rounds, call_median_us median; compile_s seconds",
-    }
+    meta = run_meta(benchmark="sampler_bench", num_train_steps=100,
+                    event_shape=[args.horizon, args.action_dim], rounds=args.rounds,
+                    unit="microseconds; call_us best of rounds, call_median_us median; "
+                         "compile_s seconds")
     print(f"# sampler_bench {meta['date_utc']} on {meta['backend']} ({meta['device']}, "
           f"{meta['cpu_count']} CPUs, load {meta['load_average_1min']:.1f}), jax {meta['jax']}, "
           f"shape (B, {args.horizon}, {args.action_dim})")

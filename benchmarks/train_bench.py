@@ -1,6 +1,6 @@
 """Train-step throughput and peak device memory of the four variants.
 
-    python benchmarks/train_bench.py [--preset paper] [--batch 32] [--image-size 128]
+    python -m benchmarks.train_bench [--preset paper] [--batch 32] [--image-size 128]
         [--dtype float32] [--sampler ddpm] [--steps 20] [--devices N] [--json FILE]
 
 For each variant: a synthetic dataset of the given image size (``tfdp_jax.data.synthetic``), the
