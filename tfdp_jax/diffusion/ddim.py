@@ -17,13 +17,13 @@ import jax.numpy as jnp
 from flax import struct
 
 from tfdp_jax.diffusion.batch_shapes import check_sample_shape
-from tfdp_jax.diffusion.forward_process import DenoiseFn, epsilon_loss_per_example, predict_x0
+from tfdp_jax.diffusion.forward_process import DenoiseFn, EpsilonTraining, predict_x0
 from tfdp_jax.diffusion.schedules import NoiseSchedule
 from tfdp_jax.diffusion.timesteps import inference_timesteps
 
 
 @struct.dataclass
-class DDIMSampler:
+class DDIMSampler(EpsilonTraining):
     """DDIM sampler; a pytree (the schedule) with static configuration.
 
     Attributes:
@@ -41,18 +41,6 @@ class DDIMSampler:
     eta: float = struct.field(pytree_node=False, default=0.0)
     timestep_spacing: str = struct.field(pytree_node=False, default="leading")
     kind: ClassVar[str] = "ddim"
-
-    @property
-    def num_train_steps(self) -> int:
-        return self.schedule.num_steps
-
-    def loss_per_example(self, denoise_fn: DenoiseFn, rng: jax.Array, x0: jax.Array) -> jax.Array:
-        """Epsilon-prediction error of each example, (B, ...) -> (B,); see `forward_process`."""
-        return epsilon_loss_per_example(self.schedule, denoise_fn, rng, x0)
-
-    def loss(self, denoise_fn: DenoiseFn, rng: jax.Array, x0: jax.Array) -> jax.Array:
-        """Mean squared error of the epsilon prediction over the batch: a scalar."""
-        return jnp.mean(self.loss_per_example(denoise_fn, rng, x0))
 
     def sample(self, denoise_fn: DenoiseFn, rng: jax.Array, shape) -> jax.Array:
         """Draws x0 of `shape` (B, ...) from x_T ~ N(0, I) in n DDIM steps (one scan)."""

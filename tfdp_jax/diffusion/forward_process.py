@@ -1,4 +1,5 @@
-"""The forward (noising) process shared by DDPM and DDIM, and their common training loss.
+"""The forward (noising) process shared by DDPM and DDIM, and their common training loss
+(``EpsilonTraining``, the methods both samplers inherit).
 
 Convention: at step t in [0, K - 1],
     x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) eps,   eps ~ N(0, I),
@@ -43,3 +44,21 @@ def epsilon_loss_per_example(
     noise = jax.random.normal(noise_key, x0.shape, x0.dtype)
     prediction = denoise_fn(add_noise(schedule, x0, noise, t), t)
     return mean_per_example(jnp.square(prediction - noise))
+
+
+class EpsilonTraining:
+    """The training side shared by DDPM and DDIM: subclasses hold a ``schedule`` (NoiseSchedule)."""
+
+    schedule: NoiseSchedule
+
+    @property
+    def num_train_steps(self) -> int:
+        return self.schedule.num_steps
+
+    def loss_per_example(self, denoise_fn: DenoiseFn, rng: jax.Array, x0: jax.Array) -> jax.Array:
+        """Epsilon-prediction error of each example, (B, ...) -> (B,); see `forward_process`."""
+        return epsilon_loss_per_example(self.schedule, denoise_fn, rng, x0)
+
+    def loss(self, denoise_fn: DenoiseFn, rng: jax.Array, x0: jax.Array) -> jax.Array:
+        """Mean squared error of the epsilon prediction over the batch: a scalar."""
+        return jnp.mean(self.loss_per_example(denoise_fn, rng, x0))
