@@ -24,13 +24,12 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.timing import compile_seconds, run_meta, time_call
+from benchmarks.timing import compile_seconds, report, run_meta, time_call
 from tfdp_jax.trace import accumulate_field, gaussian_field
 
 PAPER_FIELD_US = 1200.0  # the paper's reported field rendering time per frame (~1.2 ms)
@@ -138,11 +137,7 @@ def main() -> None:
             for batch in args.batches:
                 rows.append(bench_config(size, points, batch, args, rng))
                 print(format_table(rows[-1:]).splitlines()[-1], flush=True)
-    print()
-    print(format_table(rows))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"meta": meta, "rows": rows}, f, indent=2)
+    report(format_table(rows), meta, rows, args.json)
 
 
 if __name__ == "__main__":

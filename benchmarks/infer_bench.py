@@ -18,13 +18,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.timing import compile_seconds, run_meta, time_call
+from benchmarks.timing import compile_seconds, report, run_meta, time_call
 from tfdp_jax.policy import PAPER, Normalizer, Policy, Runner
 from tfdp_jax.trace import Camera
 
@@ -109,11 +108,7 @@ def main() -> None:
             for variant in args.variants:
                 rows.append(bench(variant, sampler, dtype, args))
                 print(format_table(rows[-1:]).splitlines()[-1], flush=True)
-    print()
-    print(format_table(rows))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"meta": meta, "rows": rows}, f, indent=2)
+    report(format_table(rows), meta, rows, args.json)
 
 
 if __name__ == "__main__":

@@ -20,12 +20,11 @@ The same command runs on CPU and GPU (JAX picks the default backend).
 from __future__ import annotations
 
 import argparse
-import json
 
 import jax
 import jax.numpy as jnp
 
-from benchmarks.timing import compile_seconds, run_meta, time_call
+from benchmarks.timing import compile_seconds, report, run_meta, time_call
 from tfdp_jax.diffusion import make_sampler
 
 SAMPLERS = {
@@ -108,11 +107,7 @@ def main() -> None:
             for steps in args.steps:
                 rows.append(bench_config(name, batch, steps, dispatch, args))
                 print(format_table(rows[-1:]).splitlines()[-1], flush=True)
-    print()
-    print(format_table(rows))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"meta": meta, "rows": rows}, f, indent=2)
+    report(format_table(rows), meta, rows, args.json)
 
 
 if __name__ == "__main__":

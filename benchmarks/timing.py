@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime
+import json
 import os
 import statistics
 import time
@@ -48,3 +49,12 @@ def run_meta(**extra) -> dict:
         "device_count": jax.device_count(), "cpu_count": os.cpu_count(),
         "load_average_1min": os.getloadavg()[0], "jax": jax.__version__, **extra,
     }
+
+
+def report(table: str, meta: dict, rows: list[dict], json_path: str | None) -> None:
+    """Prints the final table and, if ``json_path``, writes {"meta", "rows"} there."""
+    print()
+    print(table)
+    if json_path:
+        with open(json_path, "w") as f:
+            json.dump({"meta": meta, "rows": rows}, f, indent=2)
