@@ -3,7 +3,9 @@
 For each variant it runs the keyboard job of ``experiments.train --task`` (demonstrations are
 collected once and shared), evaluates every variant on the same seeds, and writes into ``--out``
 ``table.md`` (success per variant and where each failure happened, like the paper's Table I) and
-``replicate.json`` (the per-variant results behind it).
+``replicate.json`` (the per-variant results behind it). A variant whose run folder already holds
+the results of the same seeds is not trained again, so an interrupted replicate continues where it
+stopped when run again.
 """
 
 from __future__ import annotations
@@ -51,6 +53,16 @@ def table(task: str, rows: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def finished_results(run_dir: str, seeds: list[int]) -> dict | None:
+    """The results.json of a finished run in ``run_dir`` evaluated on ``seeds``, else None."""
+    path = os.path.join(run_dir, "results.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        results = json.load(f)
+    return results if results.get("seeds") == seeds else None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -86,10 +98,15 @@ def main(argv=None) -> int:
             flags += ["--sampler", args.sampler]
         if args.steps:
             flags += ["--steps", str(args.steps)]
-        print(f"== {variant}: python -m experiments.train {' '.join(flags)}", file=sys.stderr, flush=True)
-        code, results = train.run(train.parse_args(flags))
-        if code != 0:
-            return code
+        results = finished_results(os.path.join(out, variant), list(range(args.seeds)))
+        if results is not None:
+            print(f"== {variant}: reusing {os.path.join(out, variant, 'results.json')}", file=sys.stderr)
+        else:
+            print(f"== {variant}: python -m experiments.train {' '.join(flags)}", file=sys.stderr,
+                  flush=True)
+            code, results = train.run(train.parse_args(flags))
+            if code != 0:
+                return code
         rows[variant] = results
         with open(os.path.join(out, "replicate.json"), "w") as f:
             json.dump({"task": args.task, "preset": args.preset, "variants": rows}, f, indent=2)
