@@ -2,7 +2,6 @@
 
 import json
 
-
 from experiments import replicate, train
 
 
