@@ -8,7 +8,10 @@ pmapped train step of ``tfdp_jax.training`` (sampling its own batch on the devic
 state), compile time, then ``--steps`` timed steps after one warm-up step, synchronised with
 ``block_until_ready``. Peak memory is ``device.memory_stats()['peak_bytes_in_use']`` where the
 backend reports it (GPU), "n/a" otherwise (CPU); it is the process's peak so far, so variants run
-from the cheapest (dp) up. Runs unchanged on CPU and GPU.
+from the cheapest (dp) up. "step MiB" is XLA's own peak for the compiled step (arguments, outputs,
+temporaries; ``memory_analysis``), comparable across variants in one process, and the FLOP/s are
+XLA's ``cost_analysis`` count over the measured step time, as a fraction of the card's dense peak
+(``PEAK_FLOPS``). Runs unchanged on CPU and GPU.
 """
 
 from __future__ import annotations
@@ -31,9 +34,38 @@ from tfdp_jax.training import TrainConfig, create_train_state, make_train_step, 
 VARIANTS = ("dp", "tfdp_trace", "tfdp", "dp_histact")
 
 
+PEAK_FLOPS = {"H100": {"float32": 67e12, "bfloat16": 989e12},
+              "H200": {"float32": 67e12, "bfloat16": 989e12}}
+"""Dense peak FLOP/s of the cards (NVIDIA's SXM data sheets: FP32 without tensor cores, BF16
+tensor cores without sparsity); float32 matmuls may run as TF32 (494e12) under JAX's default
+precision, so the float32 fraction is an upper bound."""
+
+
 def peak_memory(device) -> int | None:
     stats = device.memory_stats() if hasattr(device, "memory_stats") else None
     return None if not stats else stats.get("peak_bytes_in_use")
+
+
+def compiled_cost(compiled) -> tuple[int | None, float | None]:
+    """(XLA's peak buffer bytes of one device's step, its FLOPs), from the compiled executable.
+
+    Unlike the process's peak, this is the step's own footprint (arguments, outputs and
+    temporaries), so variants compare directly whatever ran before them.
+    """
+    def first(x):
+        return x[0] if isinstance(x, (list, tuple)) and x else x
+
+    memory, cost = first(compiled.memory_analysis()), first(compiled.cost_analysis())
+    peak = getattr(memory, "peak_memory_in_bytes", None) if memory is not None else None
+    flops = cost.get("flops") if cost else None
+    return (int(peak) if peak else None), (float(flops) if flops else None)
+
+
+def card_peak_flops(device, dtype: str) -> float | None:
+    for name, peaks in PEAK_FLOPS.items():
+        if name in device.device_kind:
+            return peaks[dtype]
+    return None
 
 
 def bench_variant(variant, args, dataset, devices) -> dict:
@@ -58,10 +90,16 @@ def bench_variant(variant, args, dataset, devices) -> dict:
     seconds = (time.perf_counter() - start) / args.steps
     params = sum(x.size for x in jax.tree.leaves(jax.tree.map(lambda x: x[0], state.params)))
     peak = peak_memory(devices[0])
+    step_bytes, flops = compiled_cost(compiled)
+    card_flops = card_peak_flops(devices[0], args.dtype)
     return {"variant": variant, "obs_steps": policy.config.obs_steps, "params": int(params),
             "compile_s": round(compile_s, 2), "step_ms": round(1e3 * seconds, 2),
             "samples_per_s": round(args.batch / seconds, 1),
-            "peak_bytes": peak if peak is not None else "n/a"}
+            "peak_bytes": peak if peak is not None else "n/a",
+            "step_bytes": step_bytes if step_bytes is not None else "n/a",
+            "flops_per_step": flops if flops is not None else "n/a",
+            "peak_flops_fraction": (round(flops / seconds / card_flops, 4)
+                                    if flops and card_flops else "n/a")}
 
 
 def main(argv=None) -> int:
@@ -85,14 +123,19 @@ def main(argv=None) -> int:
     print(f"{devices[0].device_kind} x{len(devices)}; preset {args.preset}, batch {args.batch}, "
           f"{args.image_size}x{args.image_size}, {args.dtype}, {args.sampler}, {args.steps} steps")
     print(f"{'variant':<11} {'obs':>3} {'params':>11} {'compile s':>9} {'step ms':>9} "
-          f"{'samples/s':>10} {'peak MiB':>9}")
+          f"{'samples/s':>10} {'peak MiB':>9} {'step MiB':>9} {'TFLOP/s':>8} {'of peak':>8}")
     results = []
     for variant in args.variants.split(","):
         r = bench_variant(variant, args, dataset, devices)
         results.append(r)
-        peak = f"{r['peak_bytes'] / 2**20:.0f}" if r["peak_bytes"] != "n/a" else "n/a"
+        mib = {k: f"{r[k] / 2**20:.0f}" if r[k] != "n/a" else "n/a" for k in ("peak_bytes", "step_bytes")}
+        tflops = (f"{r['flops_per_step'] / r['step_ms'] / 1e9:.1f}"
+                  if r["flops_per_step"] != "n/a" else "n/a")
+        fraction = (f"{100 * r['peak_flops_fraction']:.1f}%"
+                    if r["peak_flops_fraction"] != "n/a" else "n/a")
         print(f"{variant:<11} {r['obs_steps']:>3} {r['params']:>11,} {r['compile_s']:>9.1f} "
-              f"{r['step_ms']:>9.1f} {r['samples_per_s']:>10.1f} {peak:>9}", flush=True)
+              f"{r['step_ms']:>9.1f} {r['samples_per_s']:>10.1f} {mib['peak_bytes']:>9} "
+              f"{mib['step_bytes']:>9} {tflops:>8} {fraction:>8}", flush=True)
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, "w") as f:

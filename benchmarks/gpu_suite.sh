@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# The single-GPU measurements, in two parts that each fit one 10-minute device call:
+#
+#   bash benchmarks/gpu_suite.sh OUT kernels   # field, infer and sim benches
+#   bash benchmarks/gpu_suite.sh OUT train     # train_bench: 4 variants, batch 32/256, f32/bf16
+#
+# Each bench writes OUT/<bench>_<config>.json (the card's name inside) and its log beside it;
+# a bench that overruns its time slot is stopped and the next one runs.
+set -u
+out=${1:?usage: gpu_suite.sh OUT kernels|train}
+part=${2:?usage: gpu_suite.sh OUT kernels|train}
+mkdir -p "$out"
+export PYTHONUNBUFFERED=1
+
+bench() {  # bench SECONDS NAME MODULE ARGS...
+  local seconds=$1 name=$2 module=$3
+  shift 3
+  echo "== $name ($seconds s max): python -m benchmarks.$module $*"
+  timeout "$seconds" python -m "benchmarks.$module" "$@" --json "$out/$name.json" 2>&1 \
+    | grep -v -e 'warp' | tee "$out/$name.log"
+}
+
+case $part in
+  kernels)
+    bench 120 field_gpu field_bench --sizes 128 --points 300 1000 --batches 1 256
+    bench 240 infer_gpu infer_bench --variants dp tfdp --samplers ddim ddpm --dtypes bfloat16 float32
+    bench 200 sim_gpu sim_bench --batches 1,64,1024 --steps 10
+    ;;
+  train)
+    bench 220 train_gpu_b32_f32 train_bench --batch 32 --dtype float32 --steps 10
+    bench 150 train_gpu_b32_bf16 train_bench --batch 32 --dtype bfloat16 --steps 10 --variants dp,tfdp
+    bench 200 train_gpu_b256_bf16 train_bench --batch 256 --dtype bfloat16 --steps 5 --variants dp,tfdp,dp_histact
+    ;;
+  *) echo "unknown part $part (kernels or train)" >&2; exit 2 ;;
+esac
