@@ -385,14 +385,19 @@ def group_norm_numpy(x, groups, scale, bias, eps=1e-5):
 
 
 def test_film_residual_block_against_numpy():
+    """Diffusion Policy's block, FiLM = mish(concat(step, c)) W + b, against the split block fed
+    the step features and the condition's rows mish(c) W_c."""
     x = np.asarray(jax.random.normal(jax.random.key(12), (2, 6, 8)))
-    cond = np.asarray(jax.random.normal(jax.random.key(13), (2, 5)))
+    step = np.asarray(jax.random.normal(jax.random.key(13), (2, 5)))
+    cond = np.asarray(jax.random.normal(jax.random.key(16), (2, 7)))
     block = ConditionalResidualBlock1D(features=16, kernel_size=5, n_groups=8)
-    params = jax.eval_shape(block.init, jax.random.key(14), x, cond)["params"]
+    params = jax.eval_shape(block.init, jax.random.key(14), x, step)["params"]
     leaves, tree = jax.tree.flatten(params)  # random values for every parameter, norms included
     rng = np.random.default_rng(15)
     params = jax.tree.unflatten(tree, [0.5 * rng.standard_normal(leaf.shape).astype(np.float32) for leaf in leaves])
     p = jax.tree.map(np.asarray, params)
+    w_cond = 0.5 * rng.standard_normal((7, 32)).astype(np.float32)
+    w_film = np.concatenate([p["film"]["kernel"], w_cond])  # the rows of concat(step, cond)
 
     def conv_block(h, name):
         h = conv1d_numpy(h, p[name]["conv"]["kernel"], p[name]["conv"]["bias"])
@@ -400,12 +405,26 @@ def test_film_residual_block_against_numpy():
 
     expected = []
     for n in range(2):
-        film = mish(cond[n]) @ p["film"]["kernel"] + p["film"]["bias"]
+        film = mish(np.concatenate([step[n], cond[n]])) @ w_film + p["film"]["bias"]
         y = conv_block(x[n], "block0") * film[:16] + film[16:]
         shortcut = x[n] @ p["shortcut"]["kernel"][0] + p["shortcut"]["bias"]
         expected.append(conv_block(y, "block1") + shortcut)
-    got = jax.jit(block.apply)({"params": params}, x, cond)
+    got = jax.jit(block.apply)({"params": params}, x, step, mish(cond) @ w_cond)
     np.testing.assert_allclose(got, np.stack(expected), rtol=1e-4, atol=1e-4)
+
+
+def test_unet_conditioning_once_equals_conditioning_every_call(unet, unet_inputs):
+    module, params, apply = unet
+    sample, cond = unet_inputs
+    conditioning = module.apply(params, cond, method=ConditionalUnet1D.condition)
+    assert conditioning.shape == (2, sum(module.film_widths))
+    assert module.film_widths == tuple(2 * w for w in (16, 16, 32, 32, 64, 64, 64, 64, 32, 32, 16, 16))
+    np.testing.assert_allclose(apply(params, sample, jnp.array([3, 7]), conditioning=conditioning),
+                               apply(params, sample, jnp.array([3, 7]), cond), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="not both"):
+        module.apply(params, sample, jnp.array([3, 7]), cond, conditioning=conditioning)
+    with pytest.raises(ValueError, match="conditioning must have shape"):
+        module.apply(params, sample, jnp.array([3, 7]), conditioning=conditioning[:, :-1])
 
 
 def test_sinusoidal_embedding_against_formula():
@@ -417,3 +436,15 @@ def test_sinusoidal_embedding_against_formula():
             w = 10000.0 ** (-i / (half - 1))
             expected[n, i], expected[n, half + i] = np.sin(tn * w), np.cos(tn * w)
     np.testing.assert_allclose(sinusoidal_embedding(jnp.asarray(t), dim), expected, atol=1e-5)
+
+
+def test_split_film_rows_start_like_one_dense_over_the_concatenation():
+    """Each row of DP's FiLM Dense over concat(step, c) has variance 1 / (E + G) at init."""
+    module = ConditionalUnet1D(down_dims=(64, 128, 256), step_embed_dim=64)
+    g = 1000
+    params = jax.jit(module.init)(jax.random.key(3), jnp.zeros((1, 8, ACTION_DIM)), jnp.zeros((1,), jnp.int32),
+                                  jnp.zeros((1, g)))["params"]
+    step_rows = np.concatenate([np.ravel(p["film"]["kernel"]) for name, p in params.items() if "_res" in name])
+    condition_rows = np.ravel(params["condition_film"]["kernel"])
+    for rows in (step_rows, condition_rows):
+        np.testing.assert_allclose(rows.var(), 1.0 / (64 + g), rtol=0.05)

@@ -4,7 +4,7 @@ Input a noisy action sequence (B, horizon, A), the diffusion time, and a global 
 observation features); output (B, horizon, A) (the predicted noise, sample or velocity).
 
 Structure, for down dims (d_0, ..., d_{L-1}) (default (512, 1024, 2048), L = 3):
-  cond = concat(StepEncoder(t), global_cond)                              (B, D)
+  e = StepEncoder(t)                                                      (B, E)
   down level l: two residual blocks to width d_l; levels 0..L-2 then halve the horizon
                 (conv 3, stride 2), the last level does not;      T -> T/2 -> ... -> T/2^(L-1)
   mid: two residual blocks at d_{L-1}
@@ -14,9 +14,19 @@ Structure, for down dims (d_0, ..., d_{L-1}) (default (512, 1024, 2048), L = 3):
 The output of down level 0 is not reused, as in Diffusion Policy. Hence the horizon must be a
 multiple of 2^(L-1): 4 for three levels (horizon 8: 8 -> 4 -> 2 -> 4 -> 8).
 
-Residual block (FiLM): ``y = block(x)``, ``(s, b) = Dense(2 C)(mish(cond))``,
-``out = block(s * y + b) + shortcut(x)``; a block is conv(kernel) -> GroupNorm(n_groups) -> Mish,
-the shortcut a 1x1 conv when the width changes.
+Residual block (FiLM): ``y = block(x)``, ``(s, b) = Dense(2 C)(mish(concat(e, c)))`` for the
+global condition c, ``out = block(s * y + b) + shortcut(x)``; a block is conv(kernel) ->
+GroupNorm(n_groups) -> Mish, the shortcut a 1x1 conv when the width changes.
+
+The FiLM Dense is split by its input rows, exactly (mish acts elementwise):
+
+    Dense(mish(concat(e, c))) = mish(e) W_e + b + mish(c) W_c,
+
+and the c-terms of all blocks are one Dense, ``condition(c)`` -> (B, Σ 2 C_i). The condition is
+constant while a sample is denoised, so ``Policy`` computes it once per observation and the
+denoising steps pass it as ``conditioning=``: with a 6336-wide condition the W_c are 185 M of
+the 429 M parameters, which every denoising step would otherwise re-read (and re-multiply). The
+parameter count is Diffusion Policy's.
 
 ``dtype`` sets the computation of the convolutions and dense layers (float32 or bfloat16);
 parameters stay float32, GroupNorm runs in float32 (``norm.py``) and so does the final 1x1
@@ -28,6 +38,7 @@ from collections.abc import Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from tfdp_jax.models.embedding import CONTINUOUS_TIME_SCALE, StepEncoder
 from tfdp_jax.models.norm import group_norm_by_count
@@ -48,19 +59,36 @@ class Conv1dBlock(nn.Module):
         return jax.nn.mish(group_norm_by_count(self.n_groups, "norm")(x))
 
 
+def split_film_init(other_fan_in: int):
+    """LeCun-normal for the rows of a FiLM Dense that sees part of a concatenation: the variance
+    1 / (fan_in + other_fan_in) that one Dense over the whole concatenation would have."""
+    def init(key, shape, dtype=jnp.float32):
+        scale = shape[0] / (shape[0] + other_fan_in)
+        return nn.initializers.variance_scaling(scale, "fan_in", "truncated_normal")(key, shape, dtype)
+    return init
+
+
 class ConditionalResidualBlock1D(nn.Module):
-    """FiLM residual block: (B, T, C_in), (B, D) -> (B, T, features)."""
+    """FiLM residual block: (B, T, C_in), (B, E) step features [, (B, 2 features) condition term]
+    -> (B, T, features); the FiLM is ``Dense(mish(step)) + condition_film``.
+
+    ``condition_width`` (G) only sets the initialisation of the step rows (``split_film_init``).
+    """
 
     features: int
     kernel_size: int
     n_groups: int
     dtype: jnp.dtype = jnp.float32
+    condition_width: int = 0
 
     @nn.compact
-    def __call__(self, x: jax.Array, cond: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, step: jax.Array, condition_film: jax.Array | None = None) -> jax.Array:
         y = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, name="block0")(x)
-        film = nn.Dense(2 * self.features, dtype=self.dtype, name="film")(jax.nn.mish(cond))
-        scale, bias = jnp.split(film.astype(jnp.float32)[:, None, :], 2, axis=-1)
+        film = nn.Dense(2 * self.features, dtype=self.dtype, kernel_init=split_film_init(self.condition_width),
+                        name="film")(jax.nn.mish(step)).astype(jnp.float32)
+        if condition_film is not None:
+            film = film + condition_film.astype(jnp.float32)
+        scale, bias = jnp.split(film[:, None, :], 2, axis=-1)
         y = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, name="block1")(scale * y + bias)
         shortcut = x
         if x.shape[-1] != self.features:
@@ -70,6 +98,10 @@ class ConditionalResidualBlock1D(nn.Module):
 
 class ConditionalUnet1D(nn.Module):
     """(B, horizon, A) sample, (B,) or () time, (B, G) condition -> (B, horizon, A) float32.
+
+    ``apply(params, sample, t, global_cond)`` does it all; for many steps on one condition,
+    ``film = apply(params, global_cond, method=ConditionalUnet1D.condition)`` once, then
+    ``apply(params, sample, t, conditioning=film)`` per step (the same result).
 
     Attributes:
       down_dims: widths of the levels; (512, 1024, 2048) by default, (256, 512, 1024) smaller.
@@ -88,40 +120,66 @@ class ConditionalUnet1D(nn.Module):
     continuous_time_scale: float = CONTINUOUS_TIME_SCALE
     dtype: jnp.dtype = jnp.float32
 
+    @property
+    def film_widths(self) -> tuple[int, ...]:
+        """2 C of every residual block, in the order the blocks run (down, mid, up)."""
+        down = [w for w in self.down_dims for _ in range(2)]
+        mid = [self.down_dims[-1]] * 2
+        up = [w for w in reversed(self.down_dims[:-1]) for _ in range(2)]
+        return tuple(2 * w for w in down + mid + up)
+
+    def setup(self):
+        self.condition_film = nn.Dense(sum(self.film_widths), use_bias=False, dtype=self.dtype,
+                                       kernel_init=split_film_init(self.step_embed_dim))
+
+    def condition(self, global_cond: jax.Array) -> jax.Array:
+        """mish(c) W_c of every block, concatenated: (B, G) -> (B, Σ 2 C_i) float32."""
+        if global_cond.ndim != 2:
+            raise ValueError(f"global_cond must have shape (B, G), got {global_cond.shape}")
+        return self.condition_film(jax.nn.mish(global_cond.astype(jnp.float32))).astype(jnp.float32)
+
     @nn.compact
-    def __call__(self, sample: jax.Array, timesteps: jax.Array, global_cond: jax.Array | None = None) -> jax.Array:
-        batch = self._check(sample, timesteps, global_cond)
+    def __call__(self, sample: jax.Array, timesteps: jax.Array, global_cond: jax.Array | None = None, *,
+                 conditioning: jax.Array | None = None) -> jax.Array:
+        batch = self._check(sample, timesteps, global_cond, conditioning)
         levels = len(self.down_dims)
+        condition_width = 0  # for the initialisation, which always sees global_cond
+        if global_cond is not None:
+            condition_width = global_cond.shape[-1]
+            conditioning = self.condition(global_cond)
+        if conditioning is None:
+            films = iter([None] * len(self.film_widths))
+        else:
+            films = iter(jnp.split(conditioning, np.cumsum(self.film_widths)[:-1], axis=-1))
 
         def residual(width, name):
-            return ConditionalResidualBlock1D(width, self.kernel_size, self.n_groups, self.dtype, name=name)
+            return ConditionalResidualBlock1D(width, self.kernel_size, self.n_groups, self.dtype,
+                                              condition_width, name=name)
 
         timesteps = jnp.broadcast_to(jnp.asarray(timesteps), (batch,))
-        cond = StepEncoder(self.step_embed_dim, self.continuous_time_scale, self.dtype, name="step_encoder")(timesteps)
-        cond = cond.astype(jnp.float32)
-        if global_cond is not None:
-            cond = jnp.concatenate([cond, global_cond.astype(jnp.float32)], axis=-1)
+        step = StepEncoder(self.step_embed_dim, self.continuous_time_scale, self.dtype, name="step_encoder")(timesteps)
+        step = step.astype(jnp.float32)
 
         x = sample.astype(jnp.float32)
         skips = []
         for level, width in enumerate(self.down_dims):
-            x = residual(width, f"down{level}_res0")(x, cond)
-            x = residual(width, f"down{level}_res1")(x, cond)
+            x = residual(width, f"down{level}_res0")(x, step, next(films))
+            x = residual(width, f"down{level}_res1")(x, step, next(films))
             if level > 0:
                 skips.append(x)
             if level < levels - 1:
                 x = nn.Conv(width, (3,), strides=(2,), padding=((1, 1),), dtype=self.dtype, name=f"down{level}_downsample")(x)
-        x = residual(self.down_dims[-1], "mid_res0")(x, cond)
-        x = residual(self.down_dims[-1], "mid_res1")(x, cond)
+        x = residual(self.down_dims[-1], "mid_res0")(x, step, next(films))
+        x = residual(self.down_dims[-1], "mid_res1")(x, step, next(films))
         for level, width in enumerate(reversed(self.down_dims[:-1])):
             x = jnp.concatenate([x.astype(jnp.float32), skips.pop()], axis=-1)
-            x = residual(width, f"up{level}_res0")(x, cond)
-            x = residual(width, f"up{level}_res1")(x, cond)
+            x = residual(width, f"up{level}_res0")(x, step, next(films))
+            x = residual(width, f"up{level}_res1")(x, step, next(films))
             x = nn.ConvTranspose(width, (4,), strides=(2,), padding=((2, 2),), dtype=self.dtype, name=f"up{level}_upsample")(x)
         x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, self.dtype, name="final_block")(x)
         return nn.Conv(sample.shape[-1], (1,), dtype=jnp.float32, name="final_conv")(x)
 
-    def _check(self, sample, timesteps, global_cond) -> int:
+    def _check(self, sample, timesteps, global_cond, conditioning) -> int:
         """Validate the shapes at trace time; return the batch size."""
         if sample.ndim != 3:
             raise ValueError(f"sample must have shape (B, horizon, A), got {sample.shape}")
@@ -135,4 +193,10 @@ class ConditionalUnet1D(nn.Module):
             raise ValueError(f"timesteps must have shape () or ({batch},), got {jnp.shape(timesteps)}")
         if global_cond is not None and (global_cond.ndim != 2 or global_cond.shape[0] != batch):
             raise ValueError(f"global_cond must have shape ({batch}, G), got {global_cond.shape}")
+        if conditioning is not None:
+            if global_cond is not None:
+                raise ValueError("pass global_cond or its conditioning, not both")
+            if conditioning.shape != (batch, sum(self.film_widths)):
+                raise ValueError(f"conditioning must have shape ({batch}, {sum(self.film_widths)}) "
+                                 f"(ConditionalUnet1D.condition), got {conditioning.shape}")
         return batch

@@ -7,8 +7,9 @@ For observations o_{t-n+1..t} of the variant's image streams S and end-effector 
 
 with one ImageEncoder (ResNet-GN trunk + pooling) per stream (weights not shared between streams, shared across the
 n observation steps), F = 512 for average pooling of ResNet-18, P the MLP's last width.
-The condition is computed once per observation and reused for every denoising step
-(``encode`` then ``denoise``).
+The condition, and the UNet's FiLM terms of it (``condition``: its c-rows, ``models/unet.py``),
+are computed once per observation and reused for every denoising step (``encode`` ->
+``condition`` -> ``denoise``).
 """
 
 from __future__ import annotations
@@ -51,10 +52,15 @@ class PolicyNetwork(nn.Module):
                                       dtype=cfg.jnp_dtype)
 
     def encode(self, obs: dict[str, jax.Array]) -> jax.Array:
+        """(B, G) global condition."""
         return self.encoder(obs)
 
-    def denoise(self, x_t: jax.Array, t: jax.Array, cond: jax.Array) -> jax.Array:
-        return self.unet(x_t, t, cond)
+    def condition(self, cond: jax.Array) -> jax.Array:
+        """(B, G) -> (B, Σ 2 C_i): the condition's share of every FiLM layer."""
+        return self.unet.condition(cond)
+
+    def denoise(self, x_t: jax.Array, t: jax.Array, conditioning: jax.Array) -> jax.Array:
+        return self.unet(x_t, t, conditioning=conditioning)
 
     def __call__(self, obs, x_t, t):
-        return self.denoise(x_t, t, self.encode(obs))
+        return self.unet(x_t, t, self.encode(obs))

@@ -73,9 +73,14 @@ class Policy:
         return self.network.apply({"params": params}, self.model_inputs(obs),
                                   method=PolicyNetwork.encode)
 
-    def _denoise_fn(self, params, cond):
+    def condition(self, params, obs: dict[str, jax.Array]) -> jax.Array:
+        """The UNet's FiLM terms (B, Σ 2 C_i) of the observations' condition, once per observation."""
+        return self.network.apply({"params": params}, self.encode(params, obs),
+                                  method=PolicyNetwork.condition)
+
+    def _denoise_fn(self, params, conditioning):
         def denoise(x_t, t):
-            return self.network.apply({"params": params}, x_t, t, cond, method=PolicyNetwork.denoise)
+            return self.network.apply({"params": params}, x_t, t, conditioning, method=PolicyNetwork.denoise)
         return denoise
 
     def loss_per_example(self, params, window: dict[str, jax.Array], keys: jax.Array) -> jax.Array:
@@ -90,14 +95,14 @@ class Policy:
         Returns:
           float32[B].
         """
-        cond = self.encode(params, window)
+        conditioning = self.condition(params, window)
         x0 = self.normalizer.normalize_action(window["action"])
         sampler = self.sampler
 
-        def one(key, x0_i, cond_i):
-            return sampler.loss(self._denoise_fn(params, cond_i[None]), key, x0_i[None])
+        def one(key, x0_i, conditioning_i):
+            return sampler.loss(self._denoise_fn(params, conditioning_i[None]), key, x0_i[None])
 
-        return jax.vmap(one)(keys, x0, cond)
+        return jax.vmap(one)(keys, x0, conditioning)
 
     def predict_action(self, params, obs: dict[str, jax.Array], rng: jax.Array) -> jax.Array:
         """The next ``n_action_steps`` actions, in world units.
@@ -114,8 +119,8 @@ class Policy:
         cfg = self.config
         crops = {s: center_crop(obs[s], *cfg.crop_size)[None] for s in cfg.streams}
         crops["ee_pos"] = obs["ee_pos"][None]
-        cond = self.encode(params, crops)
-        x0 = self.sampler.sample(self._denoise_fn(params, cond), rng,
+        conditioning = self.condition(params, crops)
+        x0 = self.sampler.sample(self._denoise_fn(params, conditioning), rng,
                                  (1, cfg.prediction_horizon, self.action_dim))
         actions = self.normalizer.unnormalize_action(x0[0])
         first = cfg.obs_steps - 1
