@@ -158,7 +158,8 @@ SMOKE = PolicyConfig(
 
 QUICK = PolicyConfig(
     image_size=64, trunk_widths=(32, 32, 64, 128), ee_pos_widths=(32, 32),
-    down_dims=(64, 128, 256), n_groups=8, step_embed_dim=64, num_train_steps=50)
-"""A small policy sized to train in minutes on a CPU (the lead tunes it for the 2-core machine)."""
+    down_dims=(64, 128, 256), n_groups=8, step_embed_dim=64, num_train_steps=50, sampler="ddim")
+"""A small policy sized to train in minutes on a CPU. It samples with DDIM-10 (the same
+epsilon network and loss as DDPM): DDPM-50 made a 24-seed evaluation take 20 minutes there."""
 
 PRESETS = {"paper": PAPER, "smoke": SMOKE, "quick": QUICK}

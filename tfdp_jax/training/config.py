@@ -63,9 +63,10 @@ PAPER = TrainConfig()
 SMOKE = TrainConfig(batch_size=8, num_steps=50, warmup_steps=10, checkpoint_every=50, log_every=10)
 """A pipeline check of a few dozen steps."""
 
-QUICK = TrainConfig(batch_size=8, num_steps=800, warmup_steps=50, learning_rate=3e-4,
-                    checkpoint_every=200, log_every=20)
-"""A CPU run with the quick policy preset: ~1.1 s per step on the 2-core machine (measured with
-``benchmarks/train_bench.py``), so ~15 min of training."""
+QUICK = TrainConfig(batch_size=8, num_steps=2000, warmup_steps=100, learning_rate=3e-4,
+                    checkpoint_every=250, log_every=20)
+"""A CPU run with the quick policy preset: 0.4 s (dp) to 0.5 s (tfdp) per step on the 2-core
+machine, so ~15 min of training. (800 steps left the loss falling at 0.10 and dp's open-loop
+actions 11 cm off the demonstrations', worse than holding still.)"""
 
 PRESETS = {"paper": PAPER, "smoke": SMOKE, "quick": QUICK}
