@@ -100,13 +100,16 @@ def test_stop_and_resume_gives_the_uninterrupted_losses(dataset, uninterrupted, 
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(ema_params))
 
 
-def test_training_drives_the_loss_down_fivefold(dataset, tmp_path):
-    """DDPM's epsilon loss on 14 frames: ~1.2 at initialisation, ~0.2 after 500 steps."""
-    config = TrainConfig(batch_size=8, num_steps=500, warmup_steps=10, learning_rate=3e-3,
-                         checkpoint_every=500, log_every=100, seed=0)
+def test_training_drives_the_loss_down_eightfold(dataset, tmp_path):
+    """DDPM's epsilon loss on 14 frames: ~1.2 at initialisation, ~0.1 after 800 steps.
+
+    (After 500 steps it was 0.2 to 0.3 depending on the seed, too close to a 5x bound.)
+    """
+    config = TrainConfig(batch_size=8, num_steps=800, warmup_steps=10, learning_rate=3e-3,
+                         checkpoint_every=800, log_every=100, seed=0)
     _, _, history = train(POLICY, dataset, str(tmp_path), config)
     first, last = history["loss"][:10].mean(), history["loss"][-50:].mean()
-    assert last * 5 <= first, (first, last)
+    assert last * 8 <= first, (first, last)
 
 
 _TWO_DEVICES = textwrap.dedent("""
