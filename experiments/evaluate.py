@@ -17,8 +17,10 @@ import dataclasses
 import json
 import os
 import sys
+import time
 from typing import Callable, Sequence
 
+from experiments.progress import ProgressBar
 from tfdp_jax.diffusion import KINDS
 
 RESULTS, TRAJECTORIES = "results.json", "trajectories.png"
@@ -63,7 +65,8 @@ def with_sampler(policy, sampler: str | None, steps: int | None):
 def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | None = None,
                    steps: int | None = None, out_dir: str | None = None, video: bool = False,
                    progress: Callable[[str], None] | None = None, *, task: str = "keyboard",
-                   max_steps: int | None = None, sampler_rng_seed: int = 0) -> dict:
+                   max_steps: int | None = None, sampler_rng_seed: int = 0,
+                   show_bar: bool = False) -> dict:
     """Evaluates the latest checkpoint of a run folder on ``seeds``; returns the results dict.
 
     Args:
@@ -76,6 +79,7 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
       task: the sim task ('keyboard').
       max_steps: shorten the episodes (default: the task's time limit).
       sampler_rng_seed: the root of the sampler's noise.
+      show_bar: draw a progress bar (episode-steps done, rate, ETA) on stderr while it runs.
 
     Returns:
       ``tfdp_jax.eval.summary`` plus checkpoint, checkpoint_step and the files written.
@@ -98,8 +102,21 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
         checkpoint_dir, f"eval_{config.sampler}" + (f"_{steps}" if steps else ""))
     os.makedirs(out_dir, exist_ok=True)
 
+    bar, clock, done = ProgressBar(len(seeds) * env.max_steps), [time.perf_counter()], [0]
+
+    def phase(name):
+        if name == "running":
+            clock[0] = time.perf_counter()
+        if name == "done" and show_bar:
+            bar.close()
+        report(f"evaluation {name}")
+
+    def on_steps(steps):
+        done[0] += int(steps)
+        bar.update(done[0], done[0] / max(time.perf_counter() - clock[0], 1e-9), "episode-steps")
+
     rollouts = evaluate(env, Runner(policy, params), seeds, sampler_rng_seed=sampler_rng_seed,
-                        record_frames=video, progress=lambda phase: report(f"evaluation {phase}"))
+                        record_frames=video, progress=phase, on_steps=on_steps if show_bar else None)
     results = summary(rollouts, env, task=task, variant=config.variant, sampler=config.sampler,
                       sampler_steps=policy.sampler.num_inference_steps)
     results.update(checkpoint=checkpoint_dir, checkpoint_step=checkpoint_step,
@@ -150,7 +167,7 @@ def main(argv=None) -> int:
         results = run_evaluation(args.checkpoint, seeds, args.sampler, args.steps, args.out, args.video,
                                  progress=lambda message: print(message, file=sys.stderr, flush=True),
                                  task=args.task, max_steps=args.max_steps,
-                                 sampler_rng_seed=args.sampler_seed)
+                                 sampler_rng_seed=args.sampler_seed, show_bar=True)
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -22,11 +22,11 @@ import dataclasses
 import json
 import os
 import sys
-import time
 
 import jax
 
 from experiments.evaluate import parse_seeds, run_evaluation, summary_line
+from experiments.progress import ProgressBar
 from tfdp_jax.data import load_dataset
 from tfdp_jax.policy import PRESETS as POLICY_PRESETS
 from tfdp_jax.policy import VARIANTS
@@ -85,25 +85,6 @@ def build_configs(args: argparse.Namespace):
     config = dataclasses.replace(TRAIN_PRESETS[args.preset],
                                  **{k: v for k, v in overrides.items() if v is not None})
     return policy, config
-
-
-class ProgressBar:
-    """``[#####.....] done/total  rate /s  detail  ETA h:mm:ss`` redrawn in place on a stream."""
-
-    def __init__(self, total: int, stream=sys.stderr, width: int = 30):
-        self.total, self.stream, self.width = total, stream, width
-
-    def update(self, step: int, steps_per_s: float, detail: str = "") -> None:
-        filled = int(self.width * step / self.total)
-        eta = (self.total - step) / steps_per_s if steps_per_s > 0 else float("inf")
-        eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if eta < 360_000 else "--:--:--"
-        self.stream.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] {step}/{self.total} "
-                          f"{steps_per_s:.2f}/s  {detail}  ETA {eta_text}")
-        self.stream.flush()
-
-    def close(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
 
 
 def run_training(args: argparse.Namespace, data_dir: str):
@@ -186,7 +167,8 @@ def run(args: argparse.Namespace) -> tuple[int, dict | None]:
     if not args.task or seeds == "none":
         return 0, None
     results = run_evaluation(out, parse_seeds(seeds), out_dir=out, task=args.task,
-                             progress=lambda message: print(message, file=sys.stderr, flush=True))
+                             progress=lambda message: print(message, file=sys.stderr, flush=True),
+                             show_bar=True)
     print(f"evaluation: compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s")
     print(summary_line(results))
     return 0, results

@@ -247,3 +247,56 @@ def test_the_cli_evaluates_a_checkpoint_and_writes_consistent_results(tmp_path, 
     assert [e["seed"] for e in results["episodes"]] == [3] and results["checkpoint_step"] == 0
     assert all(e["failure"]["reason"] == "time limit" for e in results["episodes"])
     assert (out / "trajectories.png").exists()
+
+
+@struct.dataclass
+class CountingState:
+    t: jax.Array
+    done: jax.Array = False
+    success: jax.Array = False
+    failed: jax.Array = False
+    stage: jax.Array = 0
+    events: jax.Array = 0
+    event_count: jax.Array = 0
+    metrics: jax.Array = 0
+
+
+class CountingEnv:
+    """Just enough of the Env interface for make_rollout: a counter of 7 steps, no physics."""
+
+    max_steps = 7
+
+    def reset(self, key):
+        return CountingState(t=jnp.zeros((), jnp.int32))
+
+    def camera(self, state, name):
+        return jnp.zeros(())
+
+    def observe(self, state):
+        return {"ee_pos": jnp.zeros(3), "global": jnp.zeros((2, 2, 3), jnp.uint8)}
+
+    def step(self, state, action):
+        return state.replace(t=state.t + 1)
+
+
+@struct.dataclass
+class ZeroRunner:
+    def init(self, camera, max_trace_len):
+        return jnp.zeros(())
+
+    def step(self, state, obs, rng):
+        return jnp.zeros(4), state
+
+
+@pytest.mark.parametrize("over_seeds", ["vmap", "map"])
+def test_progress_reports_add_up_to_every_episode_step(over_seeds):
+    reports = []
+    evaluation = compile_evaluation(CountingEnv(), ZeroRunner(), 3, over_seeds=over_seeds,
+                                    on_steps=lambda n: reports.append(int(n)), report_every=3)
+    rollouts = evaluation(ZeroRunner(), [0, 1, 2])
+    jax.effects_barrier()
+    assert np.all(np.asarray(rollouts.steps) == 7)
+    assert sum(reports) == 3 * 7
+    # every 3 control steps and at the end (7 = 3 + 3 + 1): per call all 3 seeds under vmap, one under map
+    expected = [9, 9, 3] if over_seeds == "vmap" else [3, 3, 1] * 3
+    assert sorted(reports) == sorted(expected)

@@ -19,7 +19,9 @@ and the runner's re-planning ``lax.cond`` stays a branch that all seeds take tog
 n_action_steps, not a select that would run the policy at every step. A finished episode
 (success or failure, both latched by the env) is frozen, so its outcome, events and step count
 are those at the moment it ended. The whole evaluation is one XLA program, compiled ahead of
-time (``compile_evaluation``) so that compile time and run time are measured apart.
+time (``compile_evaluation``) so that compile time and run time are measured apart. With
+``on_steps`` it reports its progress to the host as it runs (``jax.debug.callback`` every
+``report_every`` control steps; the callback's own cost is a few microseconds per call).
 
 The runner is anything with ``init(camera, max_trace_len) -> state`` and
 ``step(state, obs, rng) -> (action, state)``, e.g. ``tfdp_jax.policy.Runner``. It is shared by all
@@ -29,6 +31,7 @@ along axis 0 like the seeds (``runner_axes=0``).
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import Any, Callable, Sequence
 
@@ -97,7 +100,8 @@ def default_over_seeds() -> str:
 
 
 def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = False,
-                 over_seeds: str | None = None) -> Callable:
+                 over_seeds: str | None = None, on_steps: Callable[[int], None] | None = None,
+                 report_every: int = 10) -> Callable:
     """The pure evaluation ``rollout(runner, seeds int32[N], sampler_rng_seed int32[]) -> Rollouts``.
 
     Args:
@@ -106,13 +110,26 @@ def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = F
       record_frames: also return the first seed's global view at every step.
       over_seeds: 'vmap' (episodes in lockstep) or 'map' (one after the other in the same
         program); default ``default_over_seeds()``.
+      on_steps: called on the host with the number of episode-steps (seeds x control steps)
+        just finished, every ``report_every`` control steps; their sum over a run is N x T.
     """
     over_seeds = over_seeds or default_over_seeds()
     if over_seeds not in OVER_SEEDS:
         raise ValueError(f"over_seeds must be one of {OVER_SEEDS}, got {over_seeds!r}")
+    if report_every < 1:
+        raise ValueError(f"report_every must be >= 1, got {report_every}")
     num_steps = env.max_steps
 
-    def episode(runner, reset_key, sampler_key):
+    def report(t, lanes):
+        """One host call per ``report_every`` steps (t is unbatched under vmap: one call for all)."""
+        if on_steps is None:
+            return
+        finished, remainder = t + 1, (t + 1) % report_every
+        since_last = jnp.where(remainder == 0, report_every, remainder)
+        due = (remainder == 0) | (finished == num_steps)
+        jax.lax.cond(due, lambda: jax.debug.callback(on_steps, since_last * lanes), lambda: None)
+
+    def episode(runner, reset_key, sampler_key, lanes=1):
         state = env.reset(reset_key)
         camera = env.camera(state, "global")
 
@@ -123,6 +140,7 @@ def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = F
             stepped = env.step(state, action)
             stepped = jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, stepped)
             record = (obs["ee_pos"], action, obs["global"] if record_frames else None)
+            report(t, lanes)
             return (stepped, runner_state), record
 
         (state, _), (tcp, actions, frames) = jax.lax.scan(
@@ -132,7 +150,8 @@ def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = F
     def rollout(runner, seeds, sampler_rng_seed):
         reset_keys, sampler_keys = episode_keys(seeds, sampler_rng_seed)
         if over_seeds == "vmap":
-            outputs = jax.vmap(episode, in_axes=(runner_axes, 0, 0))(runner, reset_keys, sampler_keys)
+            outputs = jax.vmap(functools.partial(episode, lanes=seeds.shape[0]),
+                               in_axes=(runner_axes, 0, 0))(runner, reset_keys, sampler_keys)
         elif runner_axes is None:
             outputs = jax.lax.map(lambda keys: episode(runner, *keys), (reset_keys, sampler_keys))
         else:
@@ -176,7 +195,7 @@ class CompiledEvaluation:
 def compile_evaluation(env, runner, num_seeds: int, **options) -> CompiledEvaluation:
     """Lowers and compiles the rollout of ``num_seeds`` seeds for ``runner``'s shapes.
 
-    ``options``: runner_axes, record_frames, over_seeds (see ``make_rollout``).
+    ``options``: runner_axes, record_frames, over_seeds, on_steps, report_every (``make_rollout``).
     """
     if num_seeds < 1:
         raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
@@ -191,7 +210,7 @@ def compile_evaluation(env, runner, num_seeds: int, **options) -> CompiledEvalua
 
 def evaluate(env, runner, seeds: Sequence[int], *, sampler_rng_seed: int = 0,
              record_frames: bool = False, progress: Callable[[str], None] | None = None,
-             **options) -> Rollouts:
+             on_steps: Callable[[int], None] | None = None, **options) -> Rollouts:
     """Compiles and runs the closed-loop episodes of ``seeds``; see the module docstring.
 
     Args:
@@ -201,7 +220,9 @@ def evaluate(env, runner, seeds: Sequence[int], *, sampler_rng_seed: int = 0,
       sampler_rng_seed: the root of the sampler's noise.
       record_frames: return the first seed's global view at every step (for a video).
       progress: called with 'compiling', 'running' and 'done'.
-      options: runner_axes, over_seeds (see ``make_rollout``).
+      on_steps: called while it runs with the episode-steps just finished (``make_rollout``);
+        they add up to len(seeds) x env.max_steps.
+      options: runner_axes, over_seeds, report_every (see ``make_rollout``).
 
     Returns:
       Rollouts, with compile_seconds and run_seconds.
@@ -209,7 +230,8 @@ def evaluate(env, runner, seeds: Sequence[int], *, sampler_rng_seed: int = 0,
     seeds = _seed_array(seeds)
     report = progress or (lambda stage: None)
     report("compiling")
-    evaluation = compile_evaluation(env, runner, seeds.shape[0], record_frames=record_frames, **options)
+    evaluation = compile_evaluation(env, runner, seeds.shape[0], record_frames=record_frames,
+                                    on_steps=on_steps, **options)
     report("running")
     rollouts = evaluation(runner, seeds, sampler_rng_seed)
     report("done")
