@@ -1,0 +1,82 @@
+"""The whole keyboard job from nothing: ``python -m experiments.train --task keyboard --preset smoke``.
+
+One run (about 3 minutes on a 2-core CPU, nearly all of it XLA compiling the collection, the train
+step and the rollout) collects a demonstration in simulation, trains, checkpoints and evaluates;
+the tests check what it leaves on disk against the run's own flags and against each other.
+"""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from experiments import train
+from tfdp_jax.training import PRESETS
+
+SMOKE = PRESETS["smoke"]
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("smoke")
+    args = train.parse_args(["--task", "keyboard", "--preset", "smoke",
+                             "--data-root", str(root / "data"), "--out", str(root / "run")])
+    code, results = train.run(args)
+    return args, code, results, root
+
+
+def test_the_job_exits_cleanly_and_reports(smoke_run):
+    _, code, results, _ = smoke_run
+    assert code == 0
+    assert results is not None
+    assert results["compile_seconds"] > 0 and results["run_seconds"] > 0
+
+
+def test_results_json_is_consistent_with_its_episodes(smoke_run):
+    args, _, results, root = smoke_run
+    with open(root / "run" / "results.json") as f:
+        written = json.load(f)
+    assert written["task"] == "keyboard" and written["variant"] == "tfdp"
+    assert written["sampler"] == "ddpm"
+    assert written["seeds"] == [int(s) for s in train.SMOKE_EVAL_SEEDS.split(",")]
+    episodes = written["episodes"]
+    assert [e["seed"] for e in episodes] == written["seeds"]
+    assert written["success"] == [e["success"] for e in episodes]
+    assert written["stage"] == [e["stage"] for e in episodes]
+    assert written["success_rate"] == pytest.approx(np.mean(written["success"]))
+    for episode in episodes:
+        assert (episode["failure"] is None) == episode["success"]
+        assert 1 <= episode["steps"] <= written["max_steps"]
+        assert isinstance(episode["events"], list)
+    failures = [e["failure"]["reason"] for e in episodes if e["failure"] is not None]
+    assert written["failures"] == {r: failures.count(r) for r in set(failures)}
+    with open(written["files"]["trajectories"], "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_training_ran_the_presets_steps_and_checkpointed(smoke_run):
+    _, _, results, root = smoke_run
+    assert results["checkpoint_step"] == SMOKE.num_steps
+    with open(root / "run" / "metrics.jsonl") as f:
+        records = [json.loads(line) for line in f]
+    assert records[-1]["step"] == SMOKE.num_steps
+    assert all(np.isfinite(r["loss"]) for r in records)
+    assert os.listdir(root / "run" / "checkpoints")
+
+
+def test_demonstrations_are_collected_once_and_then_reused(smoke_run, monkeypatch):
+    args, _, _, root = smoke_run
+    data_dir = root / "data" / "keyboard_32px_seed0"
+    with open(data_dir / "meta.json") as f:
+        assert json.load(f)["succeeded"] >= train.SMOKE_EPISODES
+    with np.load(data_dir / "episode_000.npz") as episode:
+        assert episode["global"].shape[1:3] == (32, 32)
+
+    import tfdp_jax.sim.demos
+
+    def collect_again(*_, **__):
+        raise AssertionError("the cached demonstrations were collected again")
+
+    monkeypatch.setattr(tfdp_jax.sim.demos, "collect_demos", collect_again)
+    assert train.task_dataset(args) == str(data_dir)
