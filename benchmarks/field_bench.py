@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.timing import compile_seconds, report, run_meta, time_call
+from benchmarks.timing import compile_seconds, report, run_meta, save_rows, time_call
 from tfdp_jax.trace import accumulate_field, gaussian_field
 
 PAPER_FIELD_US = 1200.0  # the paper's reported field rendering time per frame (~1.2 ms)
@@ -137,6 +137,7 @@ def main() -> None:
             for batch in args.batches:
                 rows.append(bench_config(size, points, batch, args, rng))
                 print(format_table(rows[-1:]).splitlines()[-1], flush=True)
+                save_rows(meta, rows, args.json)
     report(format_table(rows), meta, rows, args.json)
 
 

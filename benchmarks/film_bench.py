@@ -21,7 +21,7 @@ import argparse
 import jax
 import jax.numpy as jnp
 
-from benchmarks.timing import compile_seconds, report, run_meta, time_call
+from benchmarks.timing import compile_seconds, report, run_meta, save_rows, time_call
 from tfdp_jax.diffusion import make_sampler
 from tfdp_jax.models import ConditionalUnet1D
 from tfdp_jax.policy import PRESETS
@@ -84,6 +84,7 @@ def main() -> None:
         for sampler in args.samplers:
             rows.append(bench(preset, sampler, args.rounds))
             print(format_table(rows[-1:]).splitlines()[-1], flush=True)
+            save_rows(meta, rows, args.json)
     report(format_table(rows), meta, rows, args.json)
 
 

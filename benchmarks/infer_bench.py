@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.timing import compile_seconds, report, run_meta, time_call
+from benchmarks.timing import compile_seconds, report, run_meta, save_rows, time_call
 from tfdp_jax.policy import PAPER, Normalizer, Policy, Runner
 from tfdp_jax.trace import Camera
 
@@ -108,6 +108,7 @@ def main() -> None:
             for variant in args.variants:
                 rows.append(bench(variant, sampler, dtype, args))
                 print(format_table(rows[-1:]).splitlines()[-1], flush=True)
+                save_rows(meta, rows, args.json)
     report(format_table(rows), meta, rows, args.json)
 
 

@@ -21,14 +21,13 @@ and 5 control steps.
 from __future__ import annotations
 
 import argparse
-import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from benchmarks.timing import compile_seconds, run_meta, time_call
+from benchmarks.timing import compile_seconds, run_meta, save_rows, time_call
 from tfdp_jax.sim import make_env
 
 
@@ -79,6 +78,10 @@ def main(argv=None) -> None:
     steps = 5 if args.quick else args.steps
 
     env = make_env("keyboard", image_size=args.image_size)
+    meta = run_meta(image_size=args.image_size, substeps=env.substeps,
+                    timestep=float(env.mj_model.opt.timestep), cameras=3,
+                    units=dict(physics="physics steps / s (all envs)",
+                               control="control steps / s (all envs), 3 cameras rendered each"))
     rows = []
     print(f"{'what':17s} {'batch':>6s} {'per s':>12s} {'ms/call':>10s} {'first call s':>13s}")
     for batch in batches:
@@ -93,14 +96,7 @@ def main(argv=None) -> None:
             rows.append(dict(what=what, batch=batch, steps_per_call=per_call, per_second=rate,
                              ms_per_call=1e3 * timing["median"], first_call_s=first))
             print(f"{what:17s} {batch:6d} {rate:12.1f} {1e3 * timing['median']:10.1f} {first:13.1f}", flush=True)
-    result = dict(meta=run_meta(image_size=args.image_size, substeps=env.substeps,
-                                timestep=float(env.mj_model.opt.timestep), cameras=3),
-                  units=dict(physics="physics steps / s (all envs)",
-                             control="control steps / s (all envs), 3 cameras rendered each"),
-                  rows=rows)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
+            save_rows(meta, rows, args.json)
 
 
 if __name__ == "__main__":

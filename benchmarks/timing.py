@@ -51,10 +51,16 @@ def run_meta(**extra) -> dict:
     }
 
 
+def save_rows(meta: dict, rows: list[dict], json_path: str | None) -> None:
+    """Writes {"meta", "rows"} to ``json_path`` (if given); the benches call it after every row,
+    so that a run stopped early (a device call's time limit) keeps what it measured."""
+    if json_path:
+        with open(json_path, "w") as f:
+            json.dump({"meta": meta, "rows": rows}, f, indent=2)
+
+
 def report(table: str, meta: dict, rows: list[dict], json_path: str | None) -> None:
     """Prints the final table and, if ``json_path``, writes {"meta", "rows"} there."""
     print()
     print(table)
-    if json_path:
-        with open(json_path, "w") as f:
-            json.dump({"meta": meta, "rows": rows}, f, indent=2)
+    save_rows(meta, rows, json_path)

@@ -102,6 +102,16 @@ def bench_variant(variant, args, dataset, devices) -> dict:
                                     if flops and card_flops else "n/a")}
 
 
+def write_json(args, devices, results) -> None:
+    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+    with open(args.json, "w") as f:
+        json.dump({"device": devices[0].device_kind, "platform": devices[0].platform,
+                   "num_devices": len(devices), "date": time.strftime("%Y-%m-%d"),
+                   "jax": jax.__version__,
+                   "config": {k: v for k, v in vars(args).items() if k != "json"},
+                   "results": results}, f, indent=2)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--preset", default="paper", choices=sorted(PRESETS))
@@ -136,14 +146,8 @@ def main(argv=None) -> int:
         print(f"{variant:<11} {r['obs_steps']:>3} {r['params']:>11,} {r['compile_s']:>9.1f} "
               f"{r['step_ms']:>9.1f} {r['samples_per_s']:>10.1f} {mib['peak_bytes']:>9} "
               f"{mib['step_bytes']:>9} {tflops:>8} {fraction:>8}", flush=True)
-    if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump({"device": devices[0].device_kind, "platform": devices[0].platform,
-                       "num_devices": len(devices), "date": time.strftime("%Y-%m-%d"),
-                       "jax": jax.__version__,
-                       "config": {k: v for k, v in vars(args).items() if k != "json"},
-                       "results": results}, f, indent=2)
+        if args.json:  # after every variant, so that a run stopped early keeps what it measured
+            write_json(args, devices, results)
     return 0
 
 

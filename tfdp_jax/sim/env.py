@@ -17,8 +17,6 @@ per-episode randomisation of fixed bodies lives in ``state.info`` and reaches th
 ``model_of(state)`` (a copy of the MJX model with those bodies moved).
 """
 
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 import mujoco
