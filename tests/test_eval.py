@@ -83,16 +83,18 @@ def test_the_evaluation_is_one_compiled_call_that_replans_in_a_branch(short_env,
         evaluation(runner, [1, 2, 3])
 
 
-def test_vmapped_seeds_equal_their_single_seed_rollouts(short_env, runner, pair):
+def test_vmapped_seeds_equal_the_same_episodes_run_one_after_the_other(short_env, runner, pair):
+    """'scan' runs seed 3's episode, then resets for seed 11's, in one scan of 2 x T steps: each
+    must equal its vmapped twin, so an episode depends on its seed alone."""
     _, rollouts = pair
-    single = compile_evaluation(short_env, runner, 1, over_seeds="map")
-    for i, seed in enumerate([3, 11]):
-        alone = single(runner, [seed], sampler_rng_seed=5)
+    in_turn = compile_evaluation(short_env, runner, 2, over_seeds="scan")(runner, [3, 11], sampler_rng_seed=5)
+    for i in range(2):
         for name in ("success", "failed", "stage", "events", "event_count", "steps"):
-            np.testing.assert_array_equal(alone.__dict__[name][0], rollouts.__dict__[name][i], err_msg=name)
+            np.testing.assert_array_equal(in_turn.__dict__[name][i], rollouts.__dict__[name][i], err_msg=name)
         # float32 rounding differs between batch sizes; the physics carries it on (<< 1 mm)
-        np.testing.assert_allclose(alone.tcp_path[0], rollouts.tcp_path[i], atol=1e-3)
-        np.testing.assert_allclose(alone.actions[0], rollouts.actions[i], atol=1e-3)
+        np.testing.assert_allclose(in_turn.tcp_path[i], rollouts.tcp_path[i], atol=1e-3)
+        np.testing.assert_allclose(in_turn.actions[i], rollouts.actions[i], atol=1e-3)
+        np.testing.assert_allclose(in_turn.camera.T_cw[i], rollouts.camera.T_cw[i], atol=1e-6)
     # different seeds give different episodes (keyboard pose, sampler noise), actions stay in range
     assert not np.allclose(rollouts.actions[0], rollouts.actions[1])
     assert np.all(rollouts.actions >= LOW - 1e-4) and np.all(rollouts.actions <= HIGH + 1e-4)
@@ -288,7 +290,7 @@ class ZeroRunner:
         return jnp.zeros(4), state
 
 
-@pytest.mark.parametrize("over_seeds", ["vmap", "map"])
+@pytest.mark.parametrize("over_seeds", ["vmap", "scan"])
 def test_progress_reports_add_up_to_every_episode_step(over_seeds):
     reports = []
     evaluation = compile_evaluation(CountingEnv(), ZeroRunner(), 3, over_seeds=over_seeds,
@@ -297,6 +299,6 @@ def test_progress_reports_add_up_to_every_episode_step(over_seeds):
     jax.effects_barrier()
     assert np.all(np.asarray(rollouts.steps) == 7)
     assert sum(reports) == 3 * 7
-    # every 3 control steps and at the end (7 = 3 + 3 + 1): per call all 3 seeds under vmap, one under map
+    # every 3 control steps and at the end (7 = 3 + 3 + 1): per call all 3 seeds under vmap, one under scan
     expected = [9, 9, 3] if over_seeds == "vmap" else [3, 3, 1] * 3
     assert sorted(reports) == sorted(expected)

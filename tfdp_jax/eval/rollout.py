@@ -10,10 +10,12 @@ never on which other seeds share the batch. Control step t = 0 .. T - 1 (T = env
     x_{t+1} = x_t if done(x_t) else env.step(x_t, a_t)
 
 as a ``lax.scan`` over control steps of one episode, ``vmap``ped over seeds on an accelerator.
-On the CPU the seeds are mapped instead (``lax.map``: one after the other, still one compiled
-program), because MJX's physics under ``vmap`` cost ~100x a single env's per env-step on the
-2-core development machine (27 ms against 0.3 ms for ``mjx.step`` of the keyboard scene).
-``over_seeds`` overrides the choice. Under ``vmap`` the runner's step
+On the CPU the episodes run one after the other as ONE ``lax.scan`` of N x T control steps
+(``over_seeds='scan'``; step k is control step k mod T of episode k // T, which resets at its
+first step), still one compiled program. Both alternatives are far slower there: MJX under
+``vmap`` (2.6 s per episode-step at N = 4 on the 2-core development machine, 36 ms at N = 1),
+and a ``lax.map`` over seeds of the per-episode scan (257 ms per episode-step: XLA:CPU runs the
+physics ~7x slower in the nested loop). ``over_seeds`` overrides the choice. Under ``vmap`` the runner's step
 counter starts at 0 in every episode and advances by one per step, so ``vmap`` leaves it unbatched
 and the runner's re-planning ``lax.cond`` stays a branch that all seeds take together every
 n_action_steps, not a select that would run the policy at every step. A finished episode
@@ -91,12 +93,14 @@ def episode_keys(seeds: jax.Array, sampler_rng_seed: int) -> tuple[jax.Array, ja
             fold(jax.random.PRNGKey(sampler_rng_seed), seeds))
 
 
-OVER_SEEDS = ("vmap", "map")
+OVER_SEEDS = ("vmap", "scan")
+OUTCOME_FIELDS = ("success", "failed", "stage", "events", "event_count", "t", "metrics")
+"""The fields of an episode's final env state that a rollout returns."""
 
 
 def default_over_seeds() -> str:
-    """'map' on the CPU (vmapped MJX is ~100x slower per env there), 'vmap' on accelerators."""
-    return "map" if jax.default_backend() == "cpu" else "vmap"
+    """'scan' on the CPU (vmapped MJX and nested loops are slow there), 'vmap' on accelerators."""
+    return "scan" if jax.default_backend() == "cpu" else "vmap"
 
 
 def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = False,
@@ -108,8 +112,8 @@ def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = F
       env: a ``tfdp_jax.sim.Env``.
       runner_axes: None if one runner serves all seeds, 0 if the runner is batched per seed.
       record_frames: also return the first seed's global view at every step.
-      over_seeds: 'vmap' (episodes in lockstep) or 'map' (one after the other in the same
-        program); default ``default_over_seeds()``.
+      over_seeds: 'vmap' (episodes in lockstep) or 'scan' (one after the other in one scan of
+        N x T steps); default ``default_over_seeds()``.
       on_steps: called on the host with the number of episode-steps (seeds x control steps)
         just finished, every ``report_every`` control steps; their sum over a run is N x T.
     """
@@ -129,38 +133,72 @@ def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = F
         due = (remainder == 0) | (finished == num_steps)
         jax.lax.cond(due, lambda: jax.debug.callback(on_steps, since_last * lanes), lambda: None)
 
-    def episode(runner, reset_key, sampler_key, lanes=1):
+    def start(runner, reset_key):
         state = env.reset(reset_key)
         camera = env.camera(state, "global")
+        return state, runner.init(camera, num_steps), camera
 
-        def control(carry, t):
-            state, runner_state = carry
-            obs = env.observe(state)
-            action, runner_state = runner.step(runner_state, obs, jax.random.fold_in(sampler_key, t))
-            stepped = env.step(state, action)
-            stepped = jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, stepped)
-            record = (obs["ee_pos"], action, obs["global"] if record_frames else None)
+    def control(runner, sampler_key, state, runner_state, t):
+        obs = env.observe(state)
+        action, runner_state = runner.step(runner_state, obs, jax.random.fold_in(sampler_key, t))
+        stepped = env.step(state, action)
+        stepped = jax.tree.map(lambda old, new: jnp.where(state.done, old, new), state, stepped)
+        record = (obs["ee_pos"], action, obs["global"] if record_frames else None)
+        return stepped, runner_state, record
+
+    def outcome(state):
+        return {name: getattr(state, name) for name in OUTCOME_FIELDS}
+
+    def episode(runner, reset_key, sampler_key, lanes=1):
+        state, runner_state, camera = start(runner, reset_key)
+
+        def body(carry, t):
+            state, runner_state, record = control(runner, sampler_key, *carry, t)
             report(t, lanes)
-            return (stepped, runner_state), record
+            return (state, runner_state), record
 
         (state, _), (tcp, actions, frames) = jax.lax.scan(
-            control, (state, runner.init(camera, num_steps)), jnp.arange(num_steps))
-        return state, camera, tcp, actions, frames
+            body, (state, runner_state), jnp.arange(num_steps))
+        return outcome(state), camera, tcp, actions, frames
+
+    def episodes_in_one_scan(runner, reset_keys, sampler_keys):
+        """The N episodes back to back as one scan of N * T control steps: no nested loop."""
+        count = reset_keys.shape[0]
+        runner_of = ((lambda i: runner) if runner_axes is None else
+                     (lambda i: jax.tree.map(lambda leaf: leaf[i], runner)))
+
+        def body(carry, k):
+            i, t = k // num_steps, k % num_steps
+            state, runner_state, camera = jax.lax.cond(
+                t == 0, lambda: start(runner_of(i), reset_keys[i]), lambda: carry)
+            state, runner_state, record = control(runner_of(i), sampler_keys[i], state, runner_state, t)
+            report(t, 1)
+            return (state, runner_state, camera), (record, outcome(state), camera)
+
+        _, ((tcp, actions, frames), outcomes, cameras) = jax.lax.scan(
+            body, start(runner_of(0), reset_keys[0]), jnp.arange(count * num_steps))
+
+        def per_episode(x):
+            return x.reshape(count, num_steps, *x.shape[1:])
+
+        last = lambda x: per_episode(x)[:, -1]  # noqa: E731
+        frames = None if frames is None else per_episode(frames)
+        return (jax.tree.map(last, outcomes), jax.tree.map(last, cameras), per_episode(tcp),
+                per_episode(actions), frames)
 
     def rollout(runner, seeds, sampler_rng_seed):
         reset_keys, sampler_keys = episode_keys(seeds, sampler_rng_seed)
         if over_seeds == "vmap":
             outputs = jax.vmap(functools.partial(episode, lanes=seeds.shape[0]),
                                in_axes=(runner_axes, 0, 0))(runner, reset_keys, sampler_keys)
-        elif runner_axes is None:
-            outputs = jax.lax.map(lambda keys: episode(runner, *keys), (reset_keys, sampler_keys))
         else:
-            outputs = jax.lax.map(lambda args: episode(*args), (runner, reset_keys, sampler_keys))
-        states, cameras, tcp, actions, frames = outputs
+            outputs = episodes_in_one_scan(runner, reset_keys, sampler_keys)
+        outcomes, cameras, tcp, actions, frames = outputs
         return Rollouts(
-            seeds=seeds, success=states.success, failed=states.failed, stage=states.stage,
-            events=states.events, event_count=states.event_count, steps=states.t,
-            tcp_path=tcp, actions=actions, metrics=states.metrics, camera=cameras,
+            seeds=seeds, success=outcomes["success"], failed=outcomes["failed"],
+            stage=outcomes["stage"], events=outcomes["events"],
+            event_count=outcomes["event_count"], steps=outcomes["t"], tcp_path=tcp,
+            actions=actions, metrics=outcomes["metrics"], camera=cameras,
             frames=frames[0] if record_frames else None)
 
     return rollout
