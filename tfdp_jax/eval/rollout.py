@@ -13,17 +13,17 @@ as a ``lax.scan`` over control steps of one episode, ``vmap``ped over seeds on a
 On the CPU the episodes run one after the other as ONE ``lax.scan`` of N x T control steps
 (``over_seeds='scan'``; step k is control step k mod T of episode k // T, which resets at its
 first step), still one compiled program. Both alternatives are far slower there: MJX under
-``vmap`` (2.6 s per episode-step at N = 4 on the 2-core development machine, 36 ms at N = 1),
-and a ``lax.map`` over seeds of the per-episode scan (257 ms per episode-step: XLA:CPU runs the
-physics ~7x slower in the nested loop). ``over_seeds`` overrides the choice. Under ``vmap`` the runner's step
-counter starts at 0 in every episode and advances by one per step, so ``vmap`` leaves it unbatched
-and the runner's re-planning ``lax.cond`` stays a branch that all seeds take together every
-n_action_steps, not a select that would run the policy at every step. A finished episode
-(success or failure, both latched by the env) is frozen, so its outcome, events and step count
-are those at the moment it ended. The whole evaluation is one XLA program, compiled ahead of
+``vmap`` (2.6 s per episode-step at N = 4 on the 2-core development machine, 36 ms at N = 1), and
+a ``lax.map`` over seeds of the per-episode scan (257 ms per episode-step: XLA:CPU runs the
+physics ~7x slower in the nested loop). ``over_seeds`` overrides the choice. Under ``vmap`` the
+runner's step counter starts at 0 in every episode and advances by one per step, so ``vmap``
+leaves it unbatched and the runner's re-planning ``lax.cond`` stays a branch that all seeds take
+together every n_action_steps, not a select that would run the policy at every step. A finished
+episode (success or failure, both latched by the env) is frozen, so its outcome, events and step
+count are those at the moment it ended. The whole evaluation is one XLA program, compiled ahead of
 time (``compile_evaluation``) so that compile time and run time are measured apart. With
 ``on_steps`` it reports its progress to the host as it runs (``jax.debug.callback`` every
-``report_every`` control steps; the callback's own cost is a few microseconds per call).
+``report_every`` control steps).
 
 The runner is anything with ``init(camera, max_trace_len) -> state`` and
 ``step(state, obs, rng) -> (action, state)``, e.g. ``tfdp_jax.policy.Runner``. It is shared by all
@@ -181,7 +181,9 @@ def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = F
         def per_episode(x):
             return x.reshape(count, num_steps, *x.shape[1:])
 
-        last = lambda x: per_episode(x)[:, -1]  # noqa: E731
+        def last(x):
+            return per_episode(x)[:, -1]
+
         frames = None if frames is None else per_episode(frames)
         return (jax.tree.map(last, outcomes), jax.tree.map(last, cameras), per_episode(tcp),
                 per_episode(actions), frames)
