@@ -147,9 +147,18 @@ def task_dataset(args: argparse.Namespace) -> str:
     return data_dir
 
 
+def evaluation_seeds(args: argparse.Namespace) -> list[int] | None:
+    """The ``--task`` job's closed-loop seeds, None for no evaluation; parsed before anything
+    runs, so that a typo fails at once rather than after the training."""
+    if not args.task or args.eval_seeds == "none":
+        return None
+    return parse_seeds(args.eval_seeds or (SMOKE_EVAL_SEEDS if args.preset == "smoke" else "0-11"))
+
+
 def run(args: argparse.Namespace) -> tuple[int, dict | None]:
     """The job of ``args``: (exit code, the evaluation's results or None)."""
     try:
+        seeds = evaluation_seeds(args)
         data_dir = task_dataset(args) if args.task else args.data
         _, state, history, out = run_training(args, data_dir)
     except KeyboardInterrupt:
@@ -161,12 +170,14 @@ def run(args: argparse.Namespace) -> tuple[int, dict | None]:
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2, None
-    final = history["loss"][-10:].mean() if len(history["loss"]) else float("nan")
-    print(f"trained to step {int(state.step)}; final loss {final:.4f}; run folder {out}")
-    seeds = args.eval_seeds or (SMOKE_EVAL_SEEDS if args.preset == "smoke" else "0-11")
-    if not args.task or seeds == "none":
+    if len(history["loss"]):
+        print(f"trained to step {int(state.step)}; mean loss of the last 10 steps "
+              f"{history['loss'][-10:].mean():.4f}; run folder {out}")
+    else:
+        print(f"nothing to train: the run in {out} is already at step {int(state.step)}")
+    if seeds is None:
         return 0, None
-    results = run_evaluation(out, parse_seeds(seeds), out_dir=out, task=args.task,
+    results = run_evaluation(out, seeds, out_dir=out, task=args.task,
                              progress=lambda message: print(message, file=sys.stderr, flush=True),
                              show_bar=True)
     print(f"evaluation: compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s")

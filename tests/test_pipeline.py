@@ -80,3 +80,16 @@ def test_demonstrations_are_collected_once_and_then_reused(smoke_run, monkeypatc
 
     monkeypatch.setattr(tfdp_jax.sim.demos, "collect_demos", collect_again)
     assert train.task_dataset(args) == str(data_dir)
+
+
+def test_bad_evaluation_seeds_fail_before_anything_runs(tmp_path, monkeypatch, capsys):
+    import tfdp_jax.sim.demos
+
+    def no_collection(*_, **__):
+        raise AssertionError("collected demonstrations despite unusable --eval-seeds")
+
+    monkeypatch.setattr(tfdp_jax.sim.demos, "collect_demos", no_collection)
+    args = train.parse_args(["--task", "keyboard", "--preset", "smoke", "--eval-seeds", "0-x",
+                             "--data-root", str(tmp_path / "data"), "--out", str(tmp_path / "run")])
+    assert train.run(args) == (2, None)
+    assert "seeds must look like" in capsys.readouterr().err
