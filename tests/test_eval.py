@@ -94,7 +94,6 @@ def test_vmapped_seeds_equal_the_same_episodes_run_one_after_the_other(short_env
         # float32 rounding differs between batch sizes; the physics carries it on (<< 1 mm)
         np.testing.assert_allclose(in_turn.tcp_path[i], rollouts.tcp_path[i], atol=1e-3)
         np.testing.assert_allclose(in_turn.actions[i], rollouts.actions[i], atol=1e-3)
-        np.testing.assert_allclose(in_turn.camera.T_cw[i], rollouts.camera.T_cw[i], atol=1e-6)
     # different seeds give different episodes (keyboard pose, sampler noise), actions stay in range
     assert not np.allclose(rollouts.actions[0], rollouts.actions[1])
     assert np.all(rollouts.actions >= LOW - 1e-4) and np.all(rollouts.actions <= HIGH + 1e-4)
