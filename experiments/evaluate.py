@@ -6,8 +6,9 @@ into ``--out``: ``results.json`` (``tfdp_jax.eval.summary`` plus the checkpoint 
 ``trajectories.png`` (TCP paths coloured by outcome) and, with ``--video``, ``rollout_seed<S>.gif``
 of the first seed with its trace views.
 
-``run_evaluation`` is the reusable part (``experiments.train --task`` and ``experiments.replicate``
-call it).
+``PolicyEvaluator`` (compiled once, evaluates any parameters of one policy configuration) and
+``run_evaluation`` (a run folder's latest checkpoint) are the reusable parts; ``experiments.train
+--task`` and ``experiments.replicate`` use them.
 """
 
 from __future__ import annotations
@@ -62,6 +63,90 @@ def with_sampler(policy, sampler: str | None, steps: int | None):
     return policy.replace(config=dataclasses.replace(config, sampler=sampler, num_inference_steps=steps))
 
 
+class PolicyEvaluator:
+    """Closed-loop evaluation of one policy configuration on fixed seeds, compiled once.
+
+    The first call compiles the rollout (``tfdp_jax.eval.compile_evaluation``); later calls with
+    other parameters of the same configuration (a learning curve's snapshots) reuse it. Each call
+    writes ``results.json`` into its folder first, then the trajectory figure (skipped, with one
+    line saying so, when matplotlib is missing) and, with ``video``, the GIF.
+    """
+
+    def __init__(self, policy, seeds: Sequence[int], *, task: str = "keyboard",
+                 max_steps: int | None = None, sampler_rng_seed: int = 0, video: bool = False,
+                 progress: Callable[[str], None] | None = None, show_bar: bool = False):
+        from tfdp_jax.sim import make_env
+
+        options = {"image_size": policy.config.image_size}
+        if max_steps is not None:
+            options["max_steps"] = max_steps
+        self.policy, self.seeds, self.task = policy, list(seeds), task
+        self.env = make_env(task, **options)
+        self.sampler_rng_seed, self.video, self.show_bar = sampler_rng_seed, video, show_bar
+        self.report = progress or (lambda message: None)
+        self._compiled = None
+        self._bar, self._done, self._clock = None, [0], [time.perf_counter()]
+
+    def _compile(self, runner):
+        from tfdp_jax.eval import compile_evaluation
+
+        self.report("evaluation compiling")
+
+        def on_steps(steps):
+            self._done[0] += int(steps)
+            self._bar.update(self._done[0], self._done[0] / max(time.perf_counter() - self._clock[0], 1e-9),
+                             "episode-steps")
+
+        return compile_evaluation(self.env, runner, len(self.seeds), record_frames=self.video,
+                                  on_steps=on_steps if self.show_bar else None)
+
+    def __call__(self, params, out_dir: str, **provenance) -> dict:
+        """Evaluates ``params``; returns the results dict (``tfdp_jax.eval.summary`` plus
+        ``provenance``, e.g. checkpoint and checkpoint_step) and writes it to ``out_dir``."""
+        from tfdp_jax.eval import plot_trajectories, summary, write_video
+        from tfdp_jax.policy import Runner
+
+        runner = Runner(self.policy, params)
+        if self._compiled is None:
+            self._compiled = self._compile(runner)
+        self.report("evaluation running")
+        self._bar = ProgressBar(len(self.seeds) * self.env.max_steps)
+        self._done[0], self._clock[0] = 0, time.perf_counter()
+        rollouts = self._compiled(runner, self.seeds, self.sampler_rng_seed)
+        if self.show_bar:
+            self._bar.close()
+        config = self.policy.config
+        results = summary(rollouts, self.env, task=self.task, variant=config.variant,
+                          sampler=config.sampler, sampler_steps=self.policy.sampler.num_inference_steps)
+        results.update(provenance, sampler_rng_seed=self.sampler_rng_seed, files={})
+        os.makedirs(out_dir, exist_ok=True)
+        results["files"]["results"] = os.path.join(out_dir, RESULTS)
+        _write_json(results, results["files"]["results"])
+        title = (f"{self.task} · {config.variant} · {config.sampler}: "
+                 f"{sum(results['success'])}/{len(results['success'])} successes")
+        figures = {"trajectories": lambda: plot_trajectories(
+            rollouts, os.path.join(out_dir, TRAJECTORIES), title=title)}
+        if self.video:
+            name = f"rollout_seed{results['seeds'][0]}.gif"
+            figures["video"] = lambda: write_video(rollouts, os.path.join(out_dir, name),
+                                                   config.rendering, fps=1.0 / self.env.control_dt)
+        for kind, draw in figures.items():
+            try:
+                results["files"][kind] = draw()
+            except ModuleNotFoundError as error:
+                self.report(f"skipped the {kind} ({error.name} is missing: pip install -e '.[viz]')")
+        _write_json(results, results["files"]["results"])
+        self.report(f"wrote {out_dir}")
+        return results
+
+
+def _write_json(data: dict, path: str) -> None:
+    """Writes ``data`` atomically: a temporary file, then ``os.replace``."""
+    with open(f"{path}.tmp", "w") as f:
+        json.dump(data, f, indent=2)
+    os.replace(f"{path}.tmp", path)
+
+
 def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | None = None,
                    steps: int | None = None, out_dir: str | None = None, video: bool = False,
                    progress: Callable[[str], None] | None = None, *, task: str = "keyboard",
@@ -84,57 +169,18 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
     Returns:
       ``tfdp_jax.eval.summary`` plus checkpoint, checkpoint_step and the files written.
     """
-    from tfdp_jax.eval import evaluate, plot_trajectories, summary, write_video
-    from tfdp_jax.policy import Runner
-    from tfdp_jax.sim import make_env
     from tfdp_jax.training import load_trained_policy
 
     report = progress or (lambda message: None)
     report(f"loading {checkpoint_dir}")
     policy, params, checkpoint_step = load_trained_policy(checkpoint_dir)
     policy = with_sampler(policy, sampler, steps)
-    config = policy.config
-    options = {"image_size": config.image_size}
-    if max_steps is not None:
-        options["max_steps"] = max_steps
-    env = make_env(task, **options)
     out_dir = out_dir or os.path.join(
-        checkpoint_dir, f"eval_{config.sampler}" + (f"_{steps}" if steps else ""))
-    os.makedirs(out_dir, exist_ok=True)
-
-    bar, clock, done = ProgressBar(len(seeds) * env.max_steps), [time.perf_counter()], [0]
-
-    def phase(name):
-        if name == "running":
-            clock[0] = time.perf_counter()
-        if name == "done" and show_bar:
-            bar.close()
-        report(f"evaluation {name}")
-
-    def on_steps(steps):
-        done[0] += int(steps)
-        bar.update(done[0], done[0] / max(time.perf_counter() - clock[0], 1e-9), "episode-steps")
-
-    rollouts = evaluate(env, Runner(policy, params), seeds, sampler_rng_seed=sampler_rng_seed,
-                        record_frames=video, progress=phase, on_steps=on_steps if show_bar else None)
-    results = summary(rollouts, env, task=task, variant=config.variant, sampler=config.sampler,
-                      sampler_steps=policy.sampler.num_inference_steps)
-    results.update(checkpoint=checkpoint_dir, checkpoint_step=checkpoint_step,
-                   sampler_rng_seed=sampler_rng_seed, files={})
-    title = (f"{task} · {config.variant} · {config.sampler}: "
-             f"{sum(results['success'])}/{len(results['success'])} successes")
-    results["files"]["trajectories"] = plot_trajectories(
-        rollouts, os.path.join(out_dir, TRAJECTORIES), title=title)
-    if video:
-        report("writing the video")
-        name = f"rollout_seed{results['seeds'][0]}.gif"
-        results["files"]["video"] = write_video(rollouts, os.path.join(out_dir, name), config.rendering,
-                                                fps=1.0 / env.control_dt)
-    results["files"]["results"] = os.path.join(out_dir, RESULTS)
-    with open(results["files"]["results"], "w") as f:
-        json.dump(results, f, indent=2)
-    report(f"wrote {out_dir}")
-    return results
+        checkpoint_dir, f"eval_{policy.config.sampler}" + (f"_{steps}" if steps else ""))
+    evaluator = PolicyEvaluator(policy, seeds, task=task, max_steps=max_steps,
+                                sampler_rng_seed=sampler_rng_seed, video=video, progress=report,
+                                show_bar=show_bar)
+    return evaluator(params, out_dir, checkpoint=checkpoint_dir, checkpoint_step=checkpoint_step)
 
 
 def summary_line(results: dict) -> str:

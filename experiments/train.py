@@ -2,8 +2,11 @@
 
 With ``--task`` and no ``--data`` it is the whole job: it collects the paper's number of expert
 demonstrations in simulation (cached under ``--data-root`` and reused), trains, evaluates
-``--eval-seeds`` closed-loop trials (``experiments.evaluate.run_evaluation``), prints one summary
-line and writes ``results.json`` into ``--out``.
+``--eval-seeds`` closed-loop trials on the final EMA parameters (``experiments.evaluate
+.PolicyEvaluator``), prints one summary line and writes ``results.json`` into ``--out``. With
+``--eval-epochs`` it also evaluates during training, with the same compiled program, and writes
+the learning curve to ``curve.json``. Without ``--preset`` it takes the paper's networks on an
+accelerator and the CPU-sized ``quick`` preset on a CPU, and says which.
 
 Writes into ``--out``: the run's JSON files, orbax checkpoints (``tfdp_jax.training.checkpoint``)
 and ``metrics.jsonl`` (one JSON object per report: step, loss, learning rate, gradient norm,
@@ -48,11 +51,23 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--variant", default="tfdp", choices=VARIANTS)
     parser.add_argument("--sampler", default=None, choices=("ddpm", "ddim", "flow"),
                         help="generative core (default: the preset's, ddpm)")
-    parser.add_argument("--preset", default="paper", choices=sorted(POLICY_PRESETS),
-                        help="network and optimisation sizes")
+    parser.add_argument("--preset", default=None, choices=sorted(POLICY_PRESETS),
+                        help="network and optimisation sizes (default: 'paper' on an accelerator, "
+                             "'quick' on a CPU)")
     parser.add_argument("--devices", type=int, default=None, help="devices to split the batch over (default: all)")
-    parser.add_argument("--steps", type=int, default=None, help="optimiser steps (default: the preset's)")
+    length = parser.add_mutually_exclusive_group()
+    length.add_argument("--steps", type=int, default=None, help="optimiser steps (default: the preset's)")
+    length.add_argument("--epochs", type=float, default=None,
+                        help="passes over the training frames instead of --steps")
     parser.add_argument("--batch-size", type=int, default=None, help="global batch (default: the preset's)")
+    parser.add_argument("--learning-rate", type=float, default=None, help="peak AdamW rate (default: the preset's)")
+    parser.add_argument("--dtype", default=None, choices=("float32", "bfloat16"),
+                        help="computation dtype; parameters stay float32 (default: the preset's)")
+    recipe = parser.add_argument_group("policy settings (default: the preset's)")
+    recipe.add_argument("--crop-fraction", type=float, default=None, help="random / centre crop kept")
+    recipe.add_argument("--n-action-steps", type=int, default=None, help="actions executed per prediction")
+    recipe.add_argument("--field-floor", type=float, default=None,
+                        help="ambient fraction of the focused global view away from the trace")
     parser.add_argument("--log-every", type=int, default=None, help="steps between reports")
     parser.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints")
     parser.add_argument("--seed", type=int, default=0)
@@ -68,27 +83,58 @@ def build_parser() -> argparse.ArgumentParser:
     task.add_argument("--eval-seeds", default=None,
                       help=f"closed-loop trials, '0-11' (default: the paper's 12; {SMOKE_EVAL_SEEDS} "
                            "with --preset smoke); 'none' skips evaluation")
+    task.add_argument("--eval-sampler", default=None, choices=("ddpm", "ddim", "flow"),
+                      help="evaluate with this sampler (default: the trained one)")
+    task.add_argument("--eval-sample-steps", type=int, default=None,
+                      help="sampling steps of the evaluation (default: the sampler's)")
+    task.add_argument("--eval-epochs", default=None,
+                      help="a learning curve: also evaluate at these epochs, e.g. '50,100' "
+                           "(written to curve.json as each is done)")
     return parser
 
 
+def default_preset() -> str:
+    """'paper' where JAX has an accelerator, 'quick' on a CPU (sized to train there in minutes)."""
+    return "quick" if jax.default_backend() == "cpu" else "paper"
+
+
 def parse_args(argv=None) -> argparse.Namespace:
-    return build_parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
+    if args.preset is None:
+        args.preset = default_preset()
+        print(f"preset {args.preset!r} (JAX backend {jax.default_backend()}; --preset chooses)",
+              file=sys.stderr)
+    return args
+
+
+def _given(**values) -> dict:
+    return {name: value for name, value in values.items() if value is not None}
 
 
 def build_configs(args: argparse.Namespace):
     """(PolicyConfig, TrainConfig) of the preset with the flags applied."""
-    policy = dataclasses.replace(POLICY_PRESETS[args.preset], variant=args.variant)
-    if args.sampler is not None:
-        policy = dataclasses.replace(policy, sampler=args.sampler)
-    overrides = {"num_steps": args.steps, "batch_size": args.batch_size, "log_every": args.log_every,
-                 "checkpoint_every": args.checkpoint_every, "seed": args.seed}
-    config = dataclasses.replace(TRAIN_PRESETS[args.preset],
-                                 **{k: v for k, v in overrides.items() if v is not None})
+    policy = POLICY_PRESETS[args.preset]
+    rendering = policy.rendering
+    if args.field_floor is not None:
+        rendering = dataclasses.replace(rendering, focus_floor=args.field_floor)
+    policy = dataclasses.replace(policy, variant=args.variant, rendering=rendering, **_given(
+        sampler=args.sampler, dtype=args.dtype, crop_fraction=args.crop_fraction,
+        n_action_steps=args.n_action_steps))
+    config = TRAIN_PRESETS[args.preset]
+    if args.steps is not None:
+        config = dataclasses.replace(config, num_steps=args.steps, epochs=None)
+    config = dataclasses.replace(config, seed=args.seed, **_given(
+        epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.learning_rate,
+        log_every=args.log_every, checkpoint_every=args.checkpoint_every))
     return policy, config
 
 
-def run_training(args: argparse.Namespace, data_dir: str):
-    """Loads ``data_dir``, trains with the flags' configuration; returns (policy, state, history, out)."""
+def run_training(args: argparse.Namespace, data_dir: str, evaluation=None):
+    """Loads ``data_dir``, trains with the flags' configuration; returns (policy, state, history, out).
+
+    ``evaluation``, if given, is called as ``evaluation(epochs, policy, state, out, final)`` at the
+    steps of ``--eval-epochs`` and after the last step.
+    """
     policy_config, config = build_configs(args)
     prefix = f"{args.task}_" if args.task else ""
     out = args.out or os.path.join(
@@ -96,10 +142,26 @@ def run_training(args: argparse.Namespace, data_dir: str):
     devices = jax.local_devices()[:args.devices] if args.devices else jax.local_devices()
     print(f"loading {data_dir}", file=sys.stderr)
     dataset = load_dataset(data_dir, policy_config.rendering)
+    config = config.for_frames(dataset.num_frames)
+    per_epoch = config.steps_per_epoch(dataset.num_frames)
     print(f"{dataset.num_frames} frames of {dataset.num_episodes} episodes, images "
           f"{dataset.image_size[0]}x{dataset.image_size[1]}; training {policy_config.variant} "
-          f"({policy_config.sampler}) on {len(devices)} {devices[0].platform} device(s), batch "
-          f"{config.batch_size}, {config.num_steps} steps -> {out}", file=sys.stderr)
+          f"({policy_config.sampler}, {policy_config.dtype}) on {len(devices)} {devices[0].platform} "
+          f"device(s), batch {config.batch_size}, {config.num_steps} steps "
+          f"({config.num_steps / per_epoch:.1f} epochs) -> {out}", file=sys.stderr)
+    snapshots = {}
+    if evaluation is not None:
+        for epochs in curve_epochs(args):
+            step = round(epochs * per_epoch)
+            if not 1 <= step <= config.num_steps:
+                raise ValueError(f"--eval-epochs {epochs:g} lies outside the run's "
+                                 f"{config.num_steps / per_epoch:.1f} epochs")
+            snapshots[step] = epochs
+        snapshots[config.num_steps] = config.num_steps / per_epoch
+
+    def on_snapshot(step, policy, state):
+        evaluation(snapshots[step], policy, state, out, step == config.num_steps)
+
     os.makedirs(out, exist_ok=True)
     bar = ProgressBar(config.num_steps)
     with open(os.path.join(out, "metrics.jsonl"), "a" if args.resume else "w") as metrics:
@@ -109,10 +171,24 @@ def run_training(args: argparse.Namespace, data_dir: str):
             bar.update(record["step"], record["steps_per_s"], f"loss {record['loss']:.4f}")
         try:
             policy, state, history = train(policy_config, dataset, out, config, devices=devices,
-                                           resume=args.resume, progress=progress)
+                                           resume=args.resume, progress=progress,
+                                           snapshot_steps=snapshots, on_snapshot=on_snapshot)
         finally:
             bar.close()
     return policy, state, history, out
+
+
+def curve_epochs(args: argparse.Namespace) -> list[float]:
+    """The learning curve's epochs of ``--eval-epochs`` ('50,100' -> [50.0, 100.0])."""
+    if not args.eval_epochs:
+        return []
+    try:
+        epochs = [float(part) for part in args.eval_epochs.split(",") if part.strip()]
+    except ValueError:
+        raise ValueError(f"--eval-epochs must look like '50,100,150', got {args.eval_epochs!r}") from None
+    if any(e <= 0 for e in epochs):
+        raise ValueError(f"--eval-epochs must be positive, got {args.eval_epochs!r}")
+    return sorted(set(epochs))
 
 
 def task_dataset(args: argparse.Namespace) -> str:
@@ -155,12 +231,45 @@ def evaluation_seeds(args: argparse.Namespace) -> list[int] | None:
     return parse_seeds(args.eval_seeds or (SMOKE_EVAL_SEEDS if args.preset == "smoke" else "0-11"))
 
 
+class SnapshotEvaluation:
+    """The ``--task`` job's closed-loop evaluations during training (``run_training``'s
+    ``evaluation``): one compiled program for all of a run's snapshots. Each snapshot's results go
+    to ``<out>/curve/epoch_<E>/``, and a line per snapshot to ``<out>/curve.json``; the final one is
+    also ``<out>/results.json``."""
+
+    def __init__(self, args: argparse.Namespace, seeds: list[int]):
+        self.args, self.seeds = args, seeds
+        self.evaluator, self.curve, self.final = None, [], None
+
+    def __call__(self, epochs: float, policy, state, out: str, final: bool) -> None:
+        from experiments.evaluate import PolicyEvaluator, with_sampler
+
+        if self.evaluator is None:
+            policy = with_sampler(policy, self.args.eval_sampler, self.args.eval_sample_steps)
+            self.evaluator = PolicyEvaluator(
+                policy, self.seeds, task=self.args.task, show_bar=True,
+                progress=lambda message: print(message, file=sys.stderr, flush=True))
+        step = int(state.step)
+        folder = out if final else os.path.join(out, "curve", f"epoch_{epochs:g}")
+        results = self.evaluator(state.ema_params, folder, checkpoint=out, checkpoint_step=step,
+                                 epochs=epochs)
+        self.curve.append({"epochs": epochs, "step": step, "success_rate": results["success_rate"],
+                           "failures": results["failures"], "results": results["files"]["results"]})
+        with open(os.path.join(out, "curve.json"), "w") as f:
+            json.dump(self.curve, f, indent=2)
+        print(f"epoch {epochs:g} (step {step}): {summary_line(results)}", file=sys.stderr, flush=True)
+        if final:
+            self.final = results
+
+
 def run(args: argparse.Namespace) -> tuple[int, dict | None]:
     """The job of ``args``: (exit code, the evaluation's results or None)."""
     try:
         seeds = evaluation_seeds(args)
+        curve_epochs(args)  # a malformed --eval-epochs fails before collection and training
+        evaluation = SnapshotEvaluation(args, seeds) if seeds is not None else None
         data_dir = task_dataset(args) if args.task else args.data
-        _, state, history, out = run_training(args, data_dir)
+        _, state, history, out = run_training(args, data_dir, evaluation)
     except KeyboardInterrupt:
         print("interrupted: the finished steps are checkpointed; continue with --resume", file=sys.stderr)
         return 130, None
@@ -177,9 +286,11 @@ def run(args: argparse.Namespace) -> tuple[int, dict | None]:
         print(f"nothing to train: the run in {out} is already at step {int(state.step)}")
     if seeds is None:
         return 0, None
-    results = run_evaluation(out, seeds, out_dir=out, task=args.task,
-                             progress=lambda message: print(message, file=sys.stderr, flush=True),
-                             show_bar=True)
+    results = evaluation.final
+    if results is None:  # a resumed run that had nothing left to train
+        results = run_evaluation(out, seeds, args.eval_sampler, args.eval_sample_steps, out_dir=out,
+                                 task=args.task, show_bar=True,
+                                 progress=lambda message: print(message, file=sys.stderr, flush=True))
     print(f"evaluation: compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s")
     print(summary_line(results))
     return 0, results

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 
 @dataclasses.dataclass(frozen=True)
@@ -16,6 +17,9 @@ class TrainConfig:
       batch_size: the GLOBAL batch, split evenly over the devices (32).
       num_steps: optimiser steps of the whole run; 40,000 is about the paper's 150 epochs of
         30 demonstrations of ~300 frames at batch 32.
+      epochs: if set, the run's length in passes over the training frames instead:
+        ``num_steps = ceil(epochs · frames / batch_size)``, resolved by ``for_frames`` when the
+        dataset is known (the paper reports its budget as 150 epochs).
       ema_power, ema_max_decay, ema_inv_gamma, ema_min_decay, ema_update_after_step: the EMA's
         warm-up (``ema.py``).
       checkpoint_every: steps between checkpoints (and one at the end).
@@ -32,6 +36,7 @@ class TrainConfig:
     warmup_steps: int = 500
     batch_size: int = 32
     num_steps: int = 40_000
+    epochs: float | None = None
     ema_power: float = 0.75
     ema_max_decay: float = 0.9999
     ema_inv_gamma: float = 1.0
@@ -48,6 +53,20 @@ class TrainConfig:
                 raise ValueError(f"{name} must be a positive int, got {getattr(self, name)!r}")
         if self.warmup_steps < 0:
             raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
+        if self.epochs is not None and not self.epochs > 0:
+            raise ValueError(f"epochs must be > 0 (or None), got {self.epochs!r}")
+
+    def steps_per_epoch(self, num_frames: int) -> float:
+        """Optimiser steps of one pass over ``num_frames`` windows: frames / batch."""
+        return num_frames / self.batch_size
+
+    def for_frames(self, num_frames: int) -> "TrainConfig":
+        """This config with ``num_steps`` set from ``epochs`` for a dataset of ``num_frames``
+        (unchanged when ``epochs`` is None)."""
+        if self.epochs is None:
+            return self
+        steps = max(1, math.ceil(self.epochs * self.steps_per_epoch(num_frames)))
+        return dataclasses.replace(self, num_steps=steps)
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2)

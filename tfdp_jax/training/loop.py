@@ -1,5 +1,8 @@
 """The training loop: replicate, step, report every ``log_every`` steps, checkpoint, resume.
 
+At chosen ``snapshot_steps`` the loop hands the unreplicated state to a callback (a learning
+curve evaluates the EMA parameters there, in the same process, without writing a checkpoint).
+
 The loop never synchronises with the device between reports: each step's metrics stay on the
 device until the next report (or checkpoint) fetches them all at once. Every fetched loss is
 checked; a non-finite one stops the run with its step number BEFORE the state that produced it
@@ -11,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +25,7 @@ from tfdp_jax.policy import Policy, PolicyConfig
 from tfdp_jax.training.checkpoint import (checkpoint_manager, read_run_files, restore_state, save_state,
                                           write_run_files)
 from tfdp_jax.training.config import TrainConfig
-from tfdp_jax.training.state import create_train_state
+from tfdp_jax.training.state import TrainState, create_train_state
 from tfdp_jax.training.step import make_train_step, replicate
 
 
@@ -59,20 +62,25 @@ def _unreplicate(tree):
 
 def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
           config: TrainConfig = TrainConfig(), devices: Sequence[jax.Device] | None = None,
-          resume: bool = False, progress: Callable[[dict], None] | None = None):
+          resume: bool = False, progress: Callable[[dict], None] | None = None,
+          snapshot_steps: Collection[int] = (),
+          on_snapshot: Callable[[int, Policy, TrainState], None] | None = None):
     """Trains a policy on ``dataset`` for ``config.num_steps`` updates, checkpointing in ``out_dir``.
 
     Args:
       policy_config: the policy (its image size is taken from the data).
       dataset: the device-resident training data.
       out_dir: the run folder (``checkpoint.py``).
-      config: optimisation, batch (global), steps, checkpoint and log intervals, seed.
+      config: optimisation, batch (global), steps (or epochs, resolved on the dataset's frames
+        by ``TrainConfig.for_frames``), checkpoint and log intervals, seed.
       devices: the devices to split the batch over (default: all local devices).
       resume: continue from the latest checkpoint in ``out_dir`` if there is one, with the run's
         saved normaliser (the configurations must be the run's own).
       progress: called after every report with {'step', 'loss' (mean since the last report),
         'grad_norm', 'learning_rate', 'ema_decay', 'steps_per_s', 'samples_per_s',
         'elapsed_s', 'checkpoint' (the step saved, or None)}.
+      snapshot_steps: steps after which ``on_snapshot(step, policy, state)`` is called with the
+        unreplicated TrainState (its time is not counted in the reported rates).
 
     Returns:
       (policy, state, history): the Policy, the final unreplicated TrainState, and
@@ -82,6 +90,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
       NonFiniteLossError: on a NaN or infinite loss.
     """
     devices = list(jax.local_devices() if devices is None else devices)
+    config = config.for_frames(dataset.num_frames)
     policy = Policy.for_dataset(policy_config, dataset)
     manager = checkpoint_manager(out_dir, config)
     resuming = resume and manager.latest_step() is not None
@@ -100,6 +109,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     normalizer = replicate(policy.normalizer, devices)
     history = {"step": [], "loss": []}
     pending, started, last_report = [], time.perf_counter(), time.perf_counter()
+    snapshot_steps = set(snapshot_steps)
 
     def report(done: int, save: bool) -> None:
         nonlocal pending, last_report
@@ -136,8 +146,12 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
             replicated, metrics = train_step(replicated, data, normalizer)
             pending.append(metrics)
             save = done % config.checkpoint_every == 0 or done == config.num_steps
-            if save or done % config.log_every == 0:
+            if save or done % config.log_every == 0 or done in snapshot_steps:
                 report(done, save)
+            if done in snapshot_steps and on_snapshot is not None:
+                paused = time.perf_counter()
+                on_snapshot(done, policy, _unreplicate(replicated))
+                last_report += time.perf_counter() - paused
     except KeyboardInterrupt:  # save what is finished, then stop as asked
         if pending:
             report(first_step + len(history["step"]) + len(pending), save=True)
