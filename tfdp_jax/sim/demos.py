@@ -62,10 +62,12 @@ def expert_episode(env: Env, rng: jax.Array, render: bool = True):
 
 
 def default_batch_size() -> int:
-    """Episodes per collection rollout: 8 on an accelerator; 1 on the CPU, where the vmapped
-    physics (``mjx.kinematics`` under ``vmap``) cost ~100x a single env's per env-step on the
-    2-core development machine while an unbatched 180-step episode ran in ~0.4 s."""
-    return 1 if jax.default_backend() == "cpu" else 8
+    """Episodes per collection rollout: 32 on an accelerator, where batching is nearly free (one
+    H100 stepped 64 envs in the time of one, ``benchmarks/RESULTS.md``), so the paper's 30
+    demonstrations are one compiled call; 1 on the CPU, where the vmapped physics
+    (``mjx.kinematics`` under ``vmap``) cost ~100x a single env's per env-step on the 2-core
+    development machine while an unbatched 180-step episode ran in ~0.4 s."""
+    return 1 if jax.default_backend() == "cpu" else 32
 
 
 def write_episode(path: str, arrays: dict) -> None:
