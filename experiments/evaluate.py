@@ -74,7 +74,8 @@ class PolicyEvaluator:
 
     def __init__(self, policy, seeds: Sequence[int], *, task: str = "keyboard",
                  max_steps: int | None = None, sampler_rng_seed: int = 0, video: bool = False,
-                 progress: Callable[[str], None] | None = None, show_bar: bool = False):
+                 progress: Callable[[str], None] | None = None, show_bar: bool = False,
+                 reset_keys=None):
         from tfdp_jax.sim import make_env
 
         options = {"image_size": policy.config.image_size}
@@ -83,6 +84,7 @@ class PolicyEvaluator:
         self.policy, self.seeds, self.task = policy, list(seeds), task
         self.env = make_env(task, **options)
         self.sampler_rng_seed, self.video, self.show_bar = sampler_rng_seed, video, show_bar
+        self.reset_keys = reset_keys
         self.report = progress or (lambda message: None)
         self._compiled = None
         self._bar, self._done, self._clock = None, [0], [time.perf_counter()]
@@ -112,7 +114,7 @@ class PolicyEvaluator:
         self.report("evaluation running")
         self._bar = ProgressBar(len(self.seeds) * self.env.max_steps)
         self._done[0], self._clock[0] = 0, time.perf_counter()
-        rollouts = self._compiled(runner, self.seeds, self.sampler_rng_seed)
+        rollouts = self._compiled(runner, self.seeds, self.sampler_rng_seed, self.reset_keys)
         if self.show_bar:
             self._bar.close()
         config = self.policy.config
@@ -147,11 +149,28 @@ def _write_json(data: dict, path: str) -> None:
     os.replace(f"{path}.tmp", path)
 
 
+def demo_reset_keys(data_dir: str, episodes: Sequence[int]):
+    """uint32[N, 2]: the keys the sim demonstrations ``episodes`` of ``data_dir`` were reset from
+    (``meta.json``'s ``reset_keys``, written by ``tfdp_jax.sim.demos.collect_demos``)."""
+    import numpy as np
+
+    from tfdp_jax.data.episode import read_meta
+
+    keys = read_meta(data_dir).get("reset_keys")
+    if keys is None:
+        raise ValueError(f"{data_dir}/meta.json: field 'reset_keys' is missing (only simulated "
+                         "demonstrations collected by experiments.collect record their scenes)")
+    if any(not 0 <= e < len(keys) for e in episodes):
+        raise ValueError(f"--seeds index the demonstrations of {data_dir}: 0-{len(keys) - 1}, "
+                         f"got {list(episodes)}")
+    return np.asarray([keys[e] for e in episodes], np.uint32)
+
+
 def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | None = None,
                    steps: int | None = None, out_dir: str | None = None, video: bool = False,
                    progress: Callable[[str], None] | None = None, *, task: str = "keyboard",
                    max_steps: int | None = None, sampler_rng_seed: int = 0,
-                   show_bar: bool = False) -> dict:
+                   show_bar: bool = False, demos: str | None = None) -> dict:
     """Evaluates the latest checkpoint of a run folder on ``seeds``; returns the results dict.
 
     Args:
@@ -165,11 +184,16 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
       max_steps: shorten the episodes (default: the task's time limit).
       sampler_rng_seed: the root of the sampler's noise.
       show_bar: draw a progress bar (episode-steps done, rate, ETA) on stderr while it runs.
+      demos: a folder of simulated demonstrations: episode i then starts from the scene of
+        demonstration ``seeds[i]`` (``demo_reset_keys``), e.g. to check that a policy reproduces
+        its own training demonstrations.
 
     Returns:
-      ``tfdp_jax.eval.summary`` plus checkpoint, checkpoint_step and the files written.
+      ``tfdp_jax.eval.summary`` plus checkpoint, checkpoint_step (and demos) and the files written.
     """
     from tfdp_jax.training import load_trained_policy
+
+    reset_keys = demo_reset_keys(demos, seeds) if demos else None
 
     report = progress or (lambda message: None)
     report(f"loading {checkpoint_dir}")
@@ -179,8 +203,10 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
         checkpoint_dir, f"eval_{policy.config.sampler}" + (f"_{steps}" if steps else ""))
     evaluator = PolicyEvaluator(policy, seeds, task=task, max_steps=max_steps,
                                 sampler_rng_seed=sampler_rng_seed, video=video, progress=report,
-                                show_bar=show_bar)
-    return evaluator(params, out_dir, checkpoint=checkpoint_dir, checkpoint_step=checkpoint_step)
+                                show_bar=show_bar, reset_keys=reset_keys)
+    provenance = {"demos": demos} if demos else {}
+    return evaluator(params, out_dir, checkpoint=checkpoint_dir, checkpoint_step=checkpoint_step,
+                     **provenance)
 
 
 def summary_line(results: dict) -> str:
@@ -203,6 +229,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--video", action="store_true", help="write a GIF of the first seed")
     parser.add_argument("--out", default=None, help="output folder (default: CHECKPOINT/eval_<sampler>)")
     parser.add_argument("--sampler-seed", type=int, default=0)
+    parser.add_argument("--demos", default=None,
+                        help="start from the scenes of these simulated demonstrations "
+                             "(--seeds then index its episodes)")
     return parser
 
 
@@ -213,7 +242,7 @@ def main(argv=None) -> int:
         results = run_evaluation(args.checkpoint, seeds, args.sampler, args.steps, args.out, args.video,
                                  progress=lambda message: print(message, file=sys.stderr, flush=True),
                                  task=args.task, max_steps=args.max_steps,
-                                 sampler_rng_seed=args.sampler_seed, show_bar=True)
+                                 sampler_rng_seed=args.sampler_seed, show_bar=True, demos=args.demos)
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

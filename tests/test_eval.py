@@ -14,7 +14,7 @@ import pytest
 from flax import struct
 
 from experiments.evaluate import parse_seeds, summary_line, with_sampler
-from tfdp_jax.eval import (Rollouts, compile_evaluation, episode_keys, failure_of, make_rollout,
+from tfdp_jax.eval import (Rollouts, compile_evaluation, failure_of, make_rollout,
                            plot_trajectories, summary, trace_view_frames, write_video)
 from tfdp_jax.policy import SMOKE, Normalizer, Policy, Runner
 from tfdp_jax.sim import MAX_EVENTS, make_env
@@ -77,7 +77,7 @@ def test_the_evaluation_is_one_compiled_call_that_replans_in_a_branch(short_env,
     assert rollouts.events.shape == (2, MAX_EVENTS) and rollouts.frames is None
     # the policy (its convolutions) sits in a lax.cond branch, not in a select run every step
     jaxpr = jax.make_jaxpr(make_rollout(short_env, over_seeds="vmap"))(
-        runner, jnp.zeros((2,), jnp.int32), jnp.int32(0))
+        runner, jnp.zeros((2,), jnp.int32), jnp.int32(0), jnp.zeros((2, 2), jnp.uint32))
     assert _cond_branches_with(jaxpr.jaxpr, "conv_general_dilated") >= 1
     with pytest.raises(ValueError, match=r"seeds must have shape \(2,\)"):
         evaluation(runner, [1, 2, 3])
@@ -131,11 +131,11 @@ class ExpertRunner:
 def test_the_scripted_expert_succeeds_through_the_rollout_loop():
     env = make_env("keyboard", image_size=16)
     seeds = jnp.array([0], jnp.int32)  # one seed: a vmapped batch of 2 runs ~100x slower on CPU
-    reset_keys, _ = episode_keys(seeds, 0)
+    reset_keys = jax.random.split(jax.random.PRNGKey(77), 1)  # a scene of no seed's own
     plans = jax.jit(jax.vmap(lambda k: env.expert_plan(env.reset(k), jax.random.fold_in(k, 1))))(reset_keys)
     expert = ExpertRunner(plans)
     evaluation = compile_evaluation(env, expert, 1, runner_axes=0)
-    rollouts = evaluation(expert, seeds)
+    rollouts = evaluation(expert, seeds, reset_keys=reset_keys)
     results = summary(rollouts, env, task="keyboard", variant="expert", sampler="none")
     for episode in results["episodes"]:
         assert episode["success"], episode

@@ -93,3 +93,35 @@ def test_bad_evaluation_seeds_fail_before_anything_runs(tmp_path, monkeypatch, c
                              "--data-root", str(tmp_path / "data"), "--out", str(tmp_path / "run")])
     assert train.run(args) == (2, None)
     assert "seeds must look like" in capsys.readouterr().err
+
+
+def test_the_recorded_reset_key_reproduces_the_demonstrations_scene(smoke_run):
+    """meta.json's reset_keys[0] resets the env to the scene episode_000 was recorded in: the same
+    first global image and the same TCP position."""
+    import jax
+
+    from experiments.evaluate import demo_reset_keys
+    from tfdp_jax.sim import make_env
+
+    _, _, _, root = smoke_run
+    data_dir = str(root / "data" / "keyboard_32px_seed0")
+    env = make_env("keyboard", image_size=32)
+    observe = jax.jit(lambda key: env.observe(env.reset(key)))
+    first = observe(demo_reset_keys(data_dir, [0])[0])
+    with np.load(os.path.join(data_dir, "episode_000.npz")) as episode:
+        np.testing.assert_array_equal(np.asarray(first["global"]), episode["global"][0])
+        np.testing.assert_allclose(np.asarray(first["ee_pos"]), episode["ee_pos"][0], atol=1e-6)
+    other = observe(jax.random.PRNGKey(12345))
+    assert np.any(np.asarray(other["global"]) != np.asarray(first["global"]))  # scenes do differ
+
+
+def test_demo_reset_keys_reject_unknown_episodes_and_foreign_data(smoke_run, tmp_path):
+    from experiments.evaluate import demo_reset_keys
+
+    _, _, _, root = smoke_run
+    data_dir = str(root / "data" / "keyboard_32px_seed0")
+    with pytest.raises(ValueError, match=r"--seeds index the demonstrations of .*: 0-0, got \[1\]"):
+        demo_reset_keys(data_dir, [1])
+    (tmp_path / "meta.json").write_text(json.dumps({"task": "keyboard"}))
+    with pytest.raises(ValueError, match=r"meta.json: field 'reset_keys' is missing"):
+        demo_reset_keys(str(tmp_path), [0])

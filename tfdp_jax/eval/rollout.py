@@ -1,7 +1,8 @@
 """Closed-loop evaluation: every seed's episode in one compiled call.
 
 For seeds s_1..s_N the episodes run in lockstep. Seed s resets the environment with
-``k_s = fold_in(PRNGKey(RESET_STREAM), s)`` and draws the sampler's noise of control step t from
+``k_s = fold_in(PRNGKey(RESET_STREAM), s)`` (or with a reset key given for it, e.g. the key a
+demonstration was collected from, to replay that demonstration's scene) and draws the sampler's noise of control step t from
 ``fold_in(fold_in(PRNGKey(sampler_rng_seed), s), t)``, so an episode depends on its own seed only,
 never on which other seeds share the batch. Control step t = 0 .. T - 1 (T = env.max_steps) does
 
@@ -106,7 +107,8 @@ def default_over_seeds() -> str:
 def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = False,
                  over_seeds: str | None = None, on_steps: Callable[[int], None] | None = None,
                  report_every: int = 10) -> Callable:
-    """The pure evaluation ``rollout(runner, seeds int32[N], sampler_rng_seed int32[]) -> Rollouts``.
+    """The pure evaluation ``rollout(runner, seeds int32[N], sampler_rng_seed int32[],
+    reset_keys uint32[N, 2]) -> Rollouts`` (``episode_keys`` gives the seeds' own reset keys).
 
     Args:
       env: a ``tfdp_jax.sim.Env``.
@@ -188,8 +190,8 @@ def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = F
         return (jax.tree.map(last, outcomes), jax.tree.map(last, cameras), per_episode(tcp),
                 per_episode(actions), frames)
 
-    def rollout(runner, seeds, sampler_rng_seed):
-        reset_keys, sampler_keys = episode_keys(seeds, sampler_rng_seed)
+    def rollout(runner, seeds, sampler_rng_seed, reset_keys):
+        _, sampler_keys = episode_keys(seeds, sampler_rng_seed)
         if over_seeds == "vmap":
             outputs = jax.vmap(functools.partial(episode, lanes=seeds.shape[0]),
                                in_axes=(runner_axes, 0, 0))(runner, reset_keys, sampler_keys)
@@ -220,14 +222,25 @@ class CompiledEvaluation:
     num_seeds: int = struct.field(pytree_node=False)
     compile_seconds: float = struct.field(pytree_node=False)
 
-    def __call__(self, runner, seeds: Sequence[int], sampler_rng_seed: int = 0) -> Rollouts:
-        """Runs the episodes of ``seeds`` (exactly ``num_seeds`` of them); times the run."""
+    def __call__(self, runner, seeds: Sequence[int], sampler_rng_seed: int = 0,
+                 reset_keys=None) -> Rollouts:
+        """Runs the episodes of ``seeds`` (exactly ``num_seeds`` of them); times the run.
+
+        ``reset_keys`` (uint32[N, 2]), if given, replace the seeds' own reset keys: episode i then
+        starts from the scene of ``reset_keys[i]`` (its sampler noise still follows seeds[i]).
+        """
         seeds = _seed_array(seeds)
         if seeds.shape != (self.num_seeds,):
             raise ValueError(f"seeds must have shape ({self.num_seeds},) (the compiled batch), "
                              f"got {seeds.shape}")
+        if reset_keys is None:
+            reset_keys = episode_keys(seeds, 0)[0]
+        reset_keys = jnp.asarray(reset_keys, jnp.uint32)
+        if reset_keys.shape != (self.num_seeds, 2):
+            raise ValueError(f"reset_keys must have shape ({self.num_seeds}, 2), got {reset_keys.shape}")
         began = time.perf_counter()
-        rollouts = jax.block_until_ready(self.compiled(runner, seeds, jnp.int32(sampler_rng_seed)))
+        rollouts = jax.block_until_ready(
+            self.compiled(runner, seeds, jnp.int32(sampler_rng_seed), reset_keys))
         return rollouts.replace(compile_seconds=self.compile_seconds,
                                 run_seconds=time.perf_counter() - began)
 
@@ -242,14 +255,15 @@ def compile_evaluation(env, runner, num_seeds: int, **options) -> CompiledEvalua
     rollout = make_rollout(env, **options)
     began = time.perf_counter()
     compiled = jax.jit(rollout).lower(
-        runner, jax.ShapeDtypeStruct((num_seeds,), jnp.int32),
-        jax.ShapeDtypeStruct((), jnp.int32)).compile()
+        runner, jax.ShapeDtypeStruct((num_seeds,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32),
+        jax.ShapeDtypeStruct((num_seeds, 2), jnp.uint32)).compile()
     return CompiledEvaluation(compiled=compiled, num_seeds=num_seeds,
                               compile_seconds=time.perf_counter() - began)
 
 
 def evaluate(env, runner, seeds: Sequence[int], *, sampler_rng_seed: int = 0,
-             record_frames: bool = False, progress: Callable[[str], None] | None = None,
+             reset_keys=None, record_frames: bool = False,
+             progress: Callable[[str], None] | None = None,
              on_steps: Callable[[int], None] | None = None, **options) -> Rollouts:
     """Compiles and runs the closed-loop episodes of ``seeds``; see the module docstring.
 
@@ -258,6 +272,7 @@ def evaluate(env, runner, seeds: Sequence[int], *, sampler_rng_seed: int = 0,
       runner: e.g. ``tfdp_jax.policy.Runner(policy, params)``.
       seeds: the episodes' seeds (ints).
       sampler_rng_seed: the root of the sampler's noise.
+      reset_keys: uint32[N, 2] scenes to start from instead of the seeds' own (``CompiledEvaluation``).
       record_frames: return the first seed's global view at every step (for a video).
       progress: called with 'compiling', 'running' and 'done'.
       on_steps: called while it runs with the episode-steps just finished (``make_rollout``);
@@ -273,7 +288,7 @@ def evaluate(env, runner, seeds: Sequence[int], *, sampler_rng_seed: int = 0,
     evaluation = compile_evaluation(env, runner, seeds.shape[0], record_frames=record_frames,
                                     on_steps=on_steps, **options)
     report("running")
-    rollouts = evaluation(runner, seeds, sampler_rng_seed)
+    rollouts = evaluation(runner, seeds, sampler_rng_seed, reset_keys)
     report("done")
     return rollouts
 

@@ -7,7 +7,9 @@ episode is then cut to the expert's own length (``ceil(plan.duration)`` steps) a
 it succeeded. Files: ``episode_NNN.npz`` with ``global``, ``side``, ``wrist`` (T, H, W, 3) uint8,
 ``ee_pos`` (T, 3) float32, ``action`` (T, 4) float32, ``camera_K`` (3, 3) and ``camera_T_cw``
 (4, 4) of the global camera; ``meta.json`` with the task, control rate, image size, action
-layout, seed and the attempted / succeeded counts.
+layout, seed, the attempted / succeeded counts, and ``reset_keys``: the PRNG key each episode's
+scene was reset from (``episode_reset_key``), so that a policy can be evaluated from the initial
+states of its own demonstrations (``experiments.evaluate --demos``).
 """
 
 import json
@@ -49,12 +51,17 @@ def rollout(env: Env, state: State, actions: jax.Array, render: bool = True):
     return jax.lax.scan(step, state, actions)
 
 
+def episode_reset_key(rng: jax.Array) -> jax.Array:
+    """The key ``expert_episode(env, rng)`` resets the env with (the other half plans)."""
+    return jax.random.split(rng)[0]
+
+
 def expert_episode(env: Env, rng: jax.Array, render: bool = True):
     """One scripted episode of ``env.max_steps`` steps: ``(final, trajectory, plan, camera)``.
 
     ``camera`` is the global camera at reset (it is fixed in the world).
     """
-    k_reset, k_plan = jax.random.split(rng)
+    k_reset, k_plan = episode_reset_key(rng), jax.random.split(rng)[1]
     state = env.reset(k_reset)
     plan = env.expert_plan(state, k_plan)
     final, trajectory = rollout(env, state, plan_actions(plan, env.max_steps), render)
@@ -115,10 +122,11 @@ def collect_demos(
     run_batch = jax.jit(jax.vmap(lambda rng: expert_episode(env, rng, render=True)))
     root = jax.random.PRNGKey(seed)
     attempted = succeeded = batch = 0
+    reset_keys = []
     start = time.time()
     while succeeded < episodes and attempted < max_attempts:
-        final, traj, plan, camera = jax.device_get(
-            run_batch(jax.random.split(jax.random.fold_in(root, batch), batch_size)))
+        keys = jax.random.split(jax.random.fold_in(root, batch), batch_size)
+        final, traj, plan, camera = jax.device_get(run_batch(keys))
         for i in range(batch_size):
             if succeeded >= episodes:
                 break
@@ -134,6 +142,7 @@ def collect_demos(
                 camera_T_cw=np.asarray(camera.T_cw[i], np.float32),
             )
             write_episode(os.path.join(out_dir, f"episode_{succeeded:03d}.npz"), arrays)
+            reset_keys.append(np.asarray(episode_reset_key(keys[i])).tolist())
             succeeded += 1
         batch += 1
         if progress is not None:
@@ -150,6 +159,7 @@ def collect_demos(
         seed=seed,
         attempted=attempted,
         succeeded=succeeded,
+        reset_keys=reset_keys,
     )
     with open(os.path.join(out_dir, "meta.json"), "w") as f:
         json.dump(meta, f, indent=2)

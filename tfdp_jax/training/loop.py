@@ -111,6 +111,12 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     pending, started, last_report = [], time.perf_counter(), time.perf_counter()
     snapshot_steps = set(snapshot_steps)
 
+    def checkpoint(done: int) -> None:
+        state = _unreplicate(replicated)
+        if not _all_finite(state.params):
+            raise NonFiniteLossError(done, "a parameter is not finite", manager.latest_step())
+        save_state(manager, state)
+
     def report(done: int, save: bool) -> None:
         nonlocal pending, last_report
         block = jax.device_get(pending)
@@ -121,23 +127,18 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
                                          manager.latest_step())
         history["step"].extend(range(done - len(losses) + 1, done + 1))
         history["loss"].extend(losses.tolist())
-        saved = None
-        if save:
-            state = _unreplicate(replicated)
-            if not _all_finite(state.params):
-                raise NonFiniteLossError(done, "a parameter is not finite", manager.latest_step())
-            save_state(manager, state)
-            saved = done
         now = time.perf_counter()
         rate = len(losses) / max(now - last_report, 1e-9)
+        if save:
+            checkpoint(done)
         last = block[-1]
         record = {"step": done, "loss": float(losses.mean()),
                   "grad_norm": float(last["grad_norm"][0]),
                   "learning_rate": float(last["learning_rate"][0]),
                   "ema_decay": float(last["ema_decay"][0]), "steps_per_s": rate,
                   "samples_per_s": rate * config.batch_size, "elapsed_s": now - started,
-                  "checkpoint": saved}
-        pending, last_report = [], now
+                  "checkpoint": done if save else None}
+        pending, last_report = [], time.perf_counter()
         if progress is not None:
             progress(record)
 
@@ -146,14 +147,20 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
             replicated, metrics = train_step(replicated, data, normalizer)
             pending.append(metrics)
             save = done % config.checkpoint_every == 0 or done == config.num_steps
+            snapshot = done in snapshot_steps and on_snapshot is not None
             if save or done % config.log_every == 0 or done in snapshot_steps:
-                report(done, save)
-            if done in snapshot_steps and on_snapshot is not None:
+                report(done, save and not snapshot)
+            if snapshot:  # results first: the snapshot's callback runs before its checkpoint
                 paused = time.perf_counter()
                 on_snapshot(done, policy, _unreplicate(replicated))
+                if save:
+                    checkpoint(done)
                 last_report += time.perf_counter() - paused
     except KeyboardInterrupt:  # save what is finished, then stop as asked
+        done = first_step + len(history["step"]) + len(pending)
         if pending:
-            report(first_step + len(history["step"]) + len(pending), save=True)
+            report(done, save=True)
+        elif done > first_step and manager.latest_step() != done:
+            checkpoint(done)  # interrupted in a snapshot's callback, before its checkpoint
         raise
     return policy, _unreplicate(replicated), {k: np.asarray(v) for k, v in history.items()}
