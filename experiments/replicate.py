@@ -5,7 +5,9 @@ collected once and shared), evaluates every variant on the same seeds, and write
 ``table.md`` (success per variant and where each failure happened, like the paper's Table I) and
 ``replicate.json`` (the per-variant results behind it). A variant whose run folder already holds
 the results of the same seeds is not trained again, so an interrupted replicate continues where it
-stopped when run again.
+stopped when run again. Flags it does not know are passed to every variant's
+``experiments.train`` (e.g. ``--epochs 150 --dtype bfloat16 --batch-size 256``), so that all
+variants share one recipe.
 """
 
 from __future__ import annotations
@@ -70,7 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--variants", default="dp,tfdp",
                         help=f"comma-separated, from {','.join(VARIANTS)}")
     parser.add_argument("--seeds", type=int, default=24, help="evaluation trials per variant")
-    parser.add_argument("--preset", default="quick", help="policy / training preset")
+    parser.add_argument("--preset", default=None,
+                        help="policy / training preset (default: experiments.train's, by backend)")
     parser.add_argument("--sampler", default=None, choices=("ddpm", "ddim", "flow"))
     parser.add_argument("--steps", type=int, default=None, help="training steps (default: the preset's)")
     parser.add_argument("--seed", type=int, default=0, help="training seed")
@@ -80,7 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    args, train_flags = build_parser().parse_known_args(argv)
+    args.preset = args.preset or train.default_preset()
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown or not variants:
@@ -98,6 +102,7 @@ def main(argv=None) -> int:
             flags += ["--sampler", args.sampler]
         if args.steps:
             flags += ["--steps", str(args.steps)]
+        flags += train_flags
         results = finished_results(os.path.join(out, variant), list(range(args.seeds)))
         if results is not None:
             print(f"== {variant}: reusing {os.path.join(out, variant, 'results.json')}", file=sys.stderr)
@@ -109,7 +114,8 @@ def main(argv=None) -> int:
                 return code
         rows[variant] = results
         with open(os.path.join(out, "replicate.json"), "w") as f:
-            json.dump({"task": args.task, "preset": args.preset, "variants": rows}, f, indent=2)
+            json.dump({"task": args.task, "preset": args.preset, "train_flags": train_flags,
+                       "variants": rows}, f, indent=2)
     markdown = table(args.task, rows)
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(markdown + "\n")
