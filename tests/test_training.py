@@ -100,6 +100,43 @@ def test_stop_and_resume_gives_the_uninterrupted_losses(dataset, uninterrupted, 
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(ema_params))
 
 
+def test_snapshots_see_the_state_of_their_step_and_leave_training_unchanged(dataset, uninterrupted,
+                                                                            tmp_path):
+    """A snapshot at step 3 receives the state the uninterrupted run checkpointed at step 3, and
+    the losses are the uninterrupted run's: the callback observes, it does not perturb."""
+    out_a, _, history_a = uninterrupted
+    seen = {}
+
+    def on_snapshot(step, policy, state):
+        seen[step] = (int(state.step), jax.device_get(state.ema_params))
+
+    _, _, history = train(POLICY, dataset, str(tmp_path / "run"), SHORT_RUN,
+                          snapshot_steps={2, 3}, on_snapshot=on_snapshot)
+    assert sorted(seen) == [2, 3] and [seen[s][0] for s in (2, 3)] == [2, 3]
+    np.testing.assert_allclose(history["loss"], history_a["loss"], rtol=1e-6)
+    _, ema_at_3, step = load_trained_policy(out_a, step=3)
+    assert step == 3
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7), seen[3][1], ema_at_3)
+
+
+def test_ctrl_c_inside_a_snapshot_still_checkpoints_its_step(dataset, tmp_path):
+    def interrupt(step, policy, state):
+        raise KeyboardInterrupt
+
+    out = str(tmp_path / "run")
+    with pytest.raises(KeyboardInterrupt):
+        train(POLICY, dataset, out, SHORT_RUN, snapshot_steps={3}, on_snapshot=interrupt)
+    assert checkpoint_manager(out, SHORT_RUN).latest_step() == 3
+
+
+def test_epochs_set_the_number_of_steps_from_the_frames():
+    config = TrainConfig(batch_size=4, epochs=2.5)
+    assert config.for_frames(14).num_steps == 9  # ceil(2.5 * 14 / 4) = ceil(8.75)
+    assert TrainConfig(batch_size=4, num_steps=11).for_frames(14).num_steps == 11  # no epochs: as set
+    with pytest.raises(ValueError, match="epochs must be > 0"):
+        TrainConfig(epochs=0)
+
+
 def test_training_drives_the_loss_down_eightfold(dataset, tmp_path):
     """DDPM's epsilon loss on 14 frames: ~1.2 at initialisation, ~0.1 after 800 steps.
 
