@@ -31,7 +31,7 @@ from tfdp_jax.data import load_dataset
 from tfdp_jax.policy import PRESETS as POLICY_PRESETS
 from tfdp_jax.policy import VARIANTS
 from tfdp_jax.training import PRESETS as TRAIN_PRESETS
-from tfdp_jax.training import NonFiniteLossError, train
+from tfdp_jax.training import NonFiniteLossError, record_training_data, train
 
 TASK_DEMOS = {"keyboard": 30}
 """The paper's demonstrations per task (30 for place-cube and keyboard, 50 for drawers)."""
@@ -100,7 +100,7 @@ def run_training(args: argparse.Namespace, data_dir: str):
           f"{dataset.image_size[0]}x{dataset.image_size[1]}; training {policy_config.variant} "
           f"({policy_config.sampler}) on {len(devices)} {devices[0].platform} device(s), batch "
           f"{config.batch_size}, {config.num_steps} steps -> {out}", file=sys.stderr)
-    os.makedirs(out, exist_ok=True)
+    record_training_data(out, data_dir)
     bar = ProgressBar(config.num_steps)
     with open(os.path.join(out, "metrics.jsonl"), "a" if args.resume else "w") as metrics:
         def progress(record):

@@ -1,6 +1,7 @@
 """TrainState, the pmapped train step, orbax checkpoints and the training loop."""
 
 from tfdp_jax.training.checkpoint import (checkpoint_manager, load_trained_policy, read_run_files,
+                                          record_training_data, recorded_training_data,
                                           restore_state, save_state, write_run_files)
 from tfdp_jax.training.config import PRESETS, TrainConfig
 from tfdp_jax.training.ema import ema_decay, ema_update
@@ -11,6 +12,7 @@ from tfdp_jax.training.step import example_keys, make_train_step, replicate
 __all__ = [
     "NonFiniteLossError", "PRESETS", "TrainConfig", "TrainState", "checkpoint_manager", "create_train_state",
     "ema_decay", "ema_update", "example_keys", "learning_rate_schedule", "load_trained_policy",
-    "make_optimizer", "make_train_step", "read_run_files", "replicate", "restore_state", "save_state",
+    "make_optimizer", "make_train_step", "read_run_files", "record_training_data",
+    "recorded_training_data", "replicate", "restore_state", "save_state",
     "train", "write_run_files",
 ]

@@ -4,12 +4,15 @@
       policy_config.json   PolicyConfig (variant, networks, sampler, rendering, image size)
       normalizer.json      the ranges fitted on the training data
       train_config.json    TrainConfig
+      training_data.json   {"data": the absolute path of the dataset folder it trained on}
+                           (written by ``experiments.train``; read by ``experiments.open_loop``)
       checkpoints/<step>/  the TrainState at that step (orbax; written atomically: a temporary
                            folder renamed when complete), the latest ``keep_checkpoints`` kept
 """
 
 from __future__ import annotations
 
+import json
 import os
 
 import jax
@@ -19,8 +22,8 @@ from tfdp_jax.policy import Normalizer, Policy, PolicyConfig
 from tfdp_jax.training.config import TrainConfig
 from tfdp_jax.training.state import TrainState, create_train_state
 
-POLICY_CONFIG, NORMALIZER, TRAIN_CONFIG, CHECKPOINTS = (
-    "policy_config.json", "normalizer.json", "train_config.json", "checkpoints")
+POLICY_CONFIG, NORMALIZER, TRAIN_CONFIG, TRAINING_DATA, CHECKPOINTS = (
+    "policy_config.json", "normalizer.json", "train_config.json", "training_data.json", "checkpoints")
 
 
 def write_run_files(out_dir: str, policy: Policy, config: TrainConfig) -> None:
@@ -41,6 +44,23 @@ def read_run_files(out_dir: str) -> tuple[Policy, TrainConfig]:
     policy = Policy(normalizer=normalizer, config=PolicyConfig.from_json(read(POLICY_CONFIG)),
                     action_dim=int(normalizer.action_low.shape[0]))
     return policy, TrainConfig.from_json(read(TRAIN_CONFIG))
+
+
+def record_training_data(out_dir: str, data_dir: str) -> None:
+    """Writes ``training_data.json``: where the run's demonstrations are (an absolute path)."""
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, TRAINING_DATA), "w") as f:
+        json.dump({"data": os.path.abspath(data_dir)}, f, indent=2)
+        f.write("\n")
+
+
+def recorded_training_data(out_dir: str) -> str | None:
+    """The dataset folder ``training_data.json`` names, or None if the run did not record one."""
+    path = os.path.join(out_dir, TRAINING_DATA)
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        return json.load(f)["data"]
 
 
 def checkpoint_manager(out_dir: str, config: TrainConfig) -> ocp.CheckpointManager:
