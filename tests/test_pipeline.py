@@ -65,6 +65,23 @@ def test_training_ran_the_presets_steps_and_checkpointed(smoke_run):
     assert os.listdir(root / "run" / "checkpoints")
 
 
+def test_the_open_loop_diagnostic_reads_the_runs_recorded_demonstration_by_stage(smoke_run, tmp_path):
+    from experiments.open_loop import main as open_loop_main
+    from tfdp_jax.eval import KEYBOARD_STAGES
+
+    _, _, _, root = smoke_run
+    with open(root / "run" / "training_data.json") as f:
+        assert json.load(f)["data"] == os.path.abspath(root / "data" / "keyboard_32px_seed0")
+    out = tmp_path / "open_loop.json"
+    assert open_loop_main(["--checkpoint", str(root / "run"), "--json", str(out)]) == 0
+    results = json.loads(out.read_text())
+    assert results["stages"] == list(KEYBOARD_STAGES)  # the expert's demo has its three presses
+    stages = results["position_cm"]["stages"]
+    assert all(stages[name]["windows"] > 0 for name in KEYBOARD_STAGES if name != "hover_delete")
+    assert results["position_cm"]["overall"]["windows"] == len(results["windows"])
+    assert results["position_cm"]["overall"]["nn"] is None  # one episode, left out
+
+
 def test_demonstrations_are_collected_once_and_then_reused(smoke_run, monkeypatch):
     args, _, _, root = smoke_run
     data_dir = root / "data" / "keyboard_32px_seed0"
