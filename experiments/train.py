@@ -34,7 +34,7 @@ from tfdp_jax.data import load_dataset
 from tfdp_jax.policy import PRESETS as POLICY_PRESETS
 from tfdp_jax.policy import VARIANTS
 from tfdp_jax.training import PRESETS as TRAIN_PRESETS
-from tfdp_jax.training import NonFiniteLossError, train
+from tfdp_jax.training import NonFiniteLossError, record_training_data, train
 
 TASK_DEMOS = {"keyboard": 30}
 """The paper's demonstrations per task (30 for place-cube and keyboard, 50 for drawers)."""
@@ -163,6 +163,7 @@ def run_training(args: argparse.Namespace, data_dir: str, evaluation=None):
         evaluation(snapshots[step], policy, state, out, step == config.num_steps)
 
     os.makedirs(out, exist_ok=True)
+    record_training_data(out, data_dir)
     bar = ProgressBar(config.num_steps)
     with open(os.path.join(out, "metrics.jsonl"), "a" if args.resume else "w") as metrics:
         def progress(record):
