@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# The keyboard study on one GPU, run inside experiments/device_job.sh once the demonstrations are
+# collected into data/keyboard_128px_seed0. Every run trains for 150 epochs at batch 256 (AdamW
+# 3e-4, the paper's 500 warm-up steps), evaluates 24 seeds with DDIM-10 at 50, 100 and 150 epochs
+# with one compiled program, and writes runs/.../curve.json (and each point's results.json) as it
+# goes. Runs started together share the GPU.
+#
+#   bash experiments/keyboard_gpu.sh recipe CROP FLOOR
+#       TF-DP with the paper's networks (bfloat16) and crop fraction CROP, field floor FLOOR, into
+#       runs/replicate_keyboard_paper/tfdp; beside it the same TF-DP with the CPU-sized 'quick'
+#       networks in a 2 x 2 grid (crop 0.9 / 1.0 x floor 0 / 0.3), cheap enough to say which
+#       setting matters.
+#   bash experiments/keyboard_gpu.sh variants CROP FLOOR dp,dp_histact,tfdp_trace
+#       the other variants with the paper's networks and the same settings, side by side, into
+#       runs/replicate_keyboard_paper/<variant> (where experiments.replicate finds them).
+set -uo pipefail
+mode=$1 crop=$2 floor=$3
+common="--task keyboard --image-size 128 --batch-size 256 --learning-rate 3e-4 --epochs 150
+  --eval-epochs 50,100 --eval-seeds 0-23 --eval-sampler ddim --checkpoint-every 1000000
+  --log-every 50 --crop-fraction $crop --field-floor $floor"
+paper="$common --preset paper --dtype bfloat16"
+export XLA_PYTHON_CLIENT_PREALLOCATE=false
+
+case $mode in
+  recipe)
+    python -m experiments.train $paper --variant tfdp --out runs/replicate_keyboard_paper/tfdp &
+    for grid_crop in 0.9 1.0; do
+      for grid_floor in 0.0 0.3; do
+        name="quick_crop${grid_crop}_floor${grid_floor}"
+        python -m experiments.train $common --preset quick --variant tfdp --crop-fraction "$grid_crop" \
+          --field-floor "$grid_floor" --out "runs/grid/$name" > "runs/grid_$name.log" 2>&1 &
+      done
+    done
+    ;;
+  variants)
+    for variant in ${4//,/ }; do
+      python -m experiments.train $paper --variant "$variant" --out "runs/replicate_keyboard_paper/$variant" \
+        > "runs/paper_$variant.log" 2>&1 &
+    done
+    ;;
+  *) echo "usage: $0 recipe|variants CROP FLOOR [VARIANTS]" >&2; exit 2 ;;
+esac
+wait
