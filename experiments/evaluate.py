@@ -22,6 +22,7 @@ from typing import Callable, Sequence
 
 from experiments.progress import ProgressBar
 from tfdp_jax.diffusion import KINDS
+from tfdp_jax.sim.tasks import TASKS
 
 RESULTS, TRAJECTORIES = "results.json", "trajectories.png"
 
@@ -76,7 +77,7 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
       out_dir: where the files go (default: ``<checkpoint_dir>/eval_<sampler>[_<steps>]``).
       video: also write a GIF of the first seed with its trace views.
       progress: called with a short message before and after each phase.
-      task: the sim task ('keyboard').
+      task: the sim task (a name of ``tfdp_jax.sim.TASKS``).
       max_steps: shorten the episodes (default: the task's time limit).
       sampler_rng_seed: the root of the sampler's noise.
       show_bar: draw a progress bar (episode-steps done, rate, ETA) on stderr while it runs.
@@ -152,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seeds", default="0-11", help="'0-23' or '1,5,7'")
     parser.add_argument("--sampler", default=None, choices=KINDS, help="default: the trained one")
     parser.add_argument("--steps", type=int, default=None, help="sampling steps (default: the sampler's)")
-    parser.add_argument("--task", default="keyboard")
+    parser.add_argument("--task", default="keyboard", choices=sorted(TASKS))
     parser.add_argument("--max-steps", type=int, default=None, help="episode length (default: the task's)")
     parser.add_argument("--video", action="store_true", help="write a GIF of the first seed")
     parser.add_argument("--out", default=None, help="output folder (default: CHECKPOINT/eval_<sampler>)")

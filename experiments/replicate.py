@@ -17,13 +17,7 @@ import sys
 
 from experiments import train
 from tfdp_jax.policy import VARIANTS
-
-PAPER_TABLE_I = {
-    "keyboard": {"dp": 8.33, "dp_histact": 16.67, "tfdp_trace": 75.00, "tfdp": 100.00},
-    "place_cube": {"dp": 16.67, "dp_histact": 8.33, "tfdp_trace": 75.00, "tfdp": 91.67},
-    "drawers": {"dp": 8.33, "dp_histact": 0.00, "tfdp_trace": 66.67, "tfdp": 83.33},
-}
-"""The paper's real-robot success rates (%), 12 trials each (Table I)."""
+from tfdp_jax.sim.tasks import TASKS
 
 
 def failure_cells(results: dict) -> str:
@@ -42,7 +36,7 @@ def failure_cells(results: dict) -> str:
 
 def table(task: str, rows: dict[str, dict]) -> str:
     """The markdown table: variant, success rate, the paper's figure, failures by stage."""
-    paper = PAPER_TABLE_I.get(task, {})
+    paper = TASKS[task].paper_table_i
     lines = ["| variant | success | successes / trials | paper (real FR3) | failures (stage reached, reason) |",
              "|---|---:|---:|---:|---|"]
     for variant, results in rows.items():
@@ -66,7 +60,7 @@ def finished_results(run_dir: str, seeds: list[int]) -> dict | None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--task", default="keyboard")
+    parser.add_argument("--task", default="keyboard", choices=sorted(TASKS))
     parser.add_argument("--variants", default="dp,tfdp",
                         help=f"comma-separated, from {','.join(VARIANTS)}")
     parser.add_argument("--seeds", type=int, default=24, help="evaluation trials per variant")

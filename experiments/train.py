@@ -30,11 +30,10 @@ from experiments.progress import ProgressBar
 from tfdp_jax.data import load_dataset
 from tfdp_jax.policy import PRESETS as POLICY_PRESETS
 from tfdp_jax.policy import VARIANTS
+from tfdp_jax.sim.tasks import TASKS
 from tfdp_jax.training import PRESETS as TRAIN_PRESETS
 from tfdp_jax.training import NonFiniteLossError, train
 
-TASK_DEMOS = {"keyboard": 30}
-"""The paper's demonstrations per task (30 for place-cube and keyboard, 50 for drawers)."""
 SMOKE_EPISODES, SMOKE_EVAL_SEEDS = 1, "0"
 
 
@@ -43,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--data", help="dataset folder (episode_NNN.npz + meta.json)")
-    source.add_argument("--task", choices=sorted(TASK_DEMOS),
+    source.add_argument("--task", choices=sorted(TASKS),
                         help="collect demonstrations of this sim task (if not cached), train, evaluate")
     parser.add_argument("--variant", default="tfdp", choices=VARIANTS)
     parser.add_argument("--sampler", default=None, choices=("ddpm", "ddim", "flow"),
@@ -61,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     task = parser.add_argument_group("with --task")
     task.add_argument("--episodes", type=int, default=None,
-                      help="demonstrations to collect (default: the paper's, 30 for keyboard; "
+                      help="demonstrations to collect (default: the paper's for the task; "
                            f"{SMOKE_EPISODES} with --preset smoke)")
     task.add_argument("--image-size", type=int, default=None, help="camera images (default: the preset's)")
     task.add_argument("--data-root", default="data", help="where collected demonstrations are cached")
@@ -120,7 +119,8 @@ def task_dataset(args: argparse.Namespace) -> str:
     from tfdp_jax.sim.demos import collect_demos
 
     image_size = args.image_size or POLICY_PRESETS[args.preset].image_size
-    episodes = args.episodes or (SMOKE_EPISODES if args.preset == "smoke" else TASK_DEMOS[args.task])
+    paper_episodes = TASKS[args.task].demonstrations
+    episodes = args.episodes or (SMOKE_EPISODES if args.preset == "smoke" else paper_episodes)
     data_dir = os.path.join(args.data_root, f"{args.task}_{image_size}px_seed{args.seed}")
     meta_path = os.path.join(data_dir, "meta.json")
     if os.path.exists(meta_path):

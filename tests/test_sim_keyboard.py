@@ -81,7 +81,7 @@ def test_successful_episodes_pressed_exactly_space_delete_space(env, batch):
 def test_keyboard_pose_is_randomised_within_bounds(env, keys):
     infos = jax.device_get(jax.vmap(lambda k: env.reset(k).info)(keys))
     xy, yaw = infos["keyboard_xy"], infos["keyboard_yaw"]
-    center = np.asarray(keyboard.DEFAULT_CONFIG["keyboard_center"])
+    center = np.asarray(keyboard.KeyboardConfig().keyboard_center)
     assert np.all(np.abs(xy - center) <= 0.02 + 1e-6) and np.std(xy[:, 0]) > 0.005
     assert np.all(np.abs(yaw) <= np.deg2rad(5) + 1e-6) and np.std(yaw) > 0.01
 

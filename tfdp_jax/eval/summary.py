@@ -13,8 +13,9 @@ from tfdp_jax.eval.rollout import Rollouts
 
 
 def event_names(env) -> tuple[str, ...] | None:
-    """The names of the task's event codes (the keyboard's key names), if the task has them."""
-    names = getattr(env, "event_names", None) or getattr(env, "key_names", None)
+    """The names of the task's event codes (``Env.event_names``, from the task registry's env
+    class), if the env has them."""
+    names = getattr(env, "event_names", None)
     return tuple(names) if names is not None else None
 
 

@@ -12,10 +12,15 @@ target in the base frame and a gripper command in [0, 1] (0 open, 1 closed). It
 5. lets the task update ``success``, ``failed`` and ``stage`` (``_evaluate``).
 
 Everything is pure and shape-static, so ``reset`` and ``step`` run under ``jit``, ``vmap`` and
-``lax.scan``. A task subclass provides the MJCF of its objects, a randomised reset and the rules;
+``lax.scan``. A task subclass provides the MJCF of its objects, a randomised reset, the rules
+(``_evaluate``, the names of its event codes) and the scripted expert (``expert_plan``);
 per-episode randomisation of fixed bodies lives in ``state.info`` and reaches the physics through
-``model_of(state)`` (a copy of the MJX model with those bodies moved).
+``model_of(state)`` (a copy of the MJX model with those bodies moved). Its options are a frozen
+dataclass derived from ``EnvConfig``.
 """
+
+import abc
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -24,9 +29,32 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from tfdp_jax.sim import controller, fr3, scene
+from tfdp_jax.sim import controller as control
+from tfdp_jax.sim import expert, fr3, scene
 
 MAX_EVENTS = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The options every task has; a task's config subclasses it with its own defaults.
+
+    Attributes:
+      max_steps: the time limit in control steps.
+      image_size: side of the square camera images (pixels).
+      control_dt: seconds per control step, a whole multiple of ``timestep``.
+      timestep: the physics step (s).
+      workspace_low / workspace_high: the box (m, base frame) that TCP targets are clipped to.
+      controller: the differential-IK gains.
+    """
+
+    max_steps: int = 180
+    image_size: int = 128
+    control_dt: float = 0.1
+    timestep: float = 0.02
+    workspace_low: tuple[float, float, float] = (0.25, -0.30, 0.005)
+    workspace_high: tuple[float, float, float] = (0.75, 0.30, 0.55)
+    controller: control.ControllerConfig = control.ControllerConfig()
 
 
 @struct.dataclass
@@ -35,7 +63,6 @@ class State:
 
     Attributes:
       data: the MJX physics data.
-      obs: observations cached by the caller (empty by default; ``Env.observe`` renders on demand).
       success: bool[], the task is done successfully (latched).
       failed: bool[], a wrong event, unstable physics or the time limit ended the episode (latched).
       stage: int32[], the task's progress counter (e.g. correct key presses so far).
@@ -47,7 +74,6 @@ class State:
     """
 
     data: mjx.Data
-    obs: dict
     success: jax.Array
     failed: jax.Array
     stage: jax.Array
@@ -68,15 +94,31 @@ class State:
         return self.replace(events=events, event_count=self.event_count + when.astype(jnp.int32))
 
 
-class Env:
+def sequence_progress(state: State, sequence: tuple[int, ...]) -> tuple[jax.Array, jax.Array]:
+    """``(stage, wrong)`` of the registered events against the expected ``sequence`` of codes.
+
+    ``stage`` = the length of the longest prefix of ``state.events`` equal to ``sequence``;
+    ``wrong`` = some registered event differs from ``sequence`` at its position, or there are more
+    events than ``sequence`` has.
+    """
+    expected = jnp.full((MAX_EVENTS,), -1, jnp.int32).at[: len(sequence)].set(jnp.asarray(sequence))
+    registered = jnp.arange(MAX_EVENTS) < state.event_count
+    wrong = jnp.any(registered & (state.events != expected)) | (state.event_count > len(sequence))
+    stage = jnp.sum(jnp.cumprod(registered & (state.events == expected))).astype(jnp.int32)
+    return stage, wrong
+
+
+class Env(abc.ABC):
     """Base class: the FR3 on the table, the controller, the cameras and the step loop.
 
     Attributes:
+      config: the task's ``EnvConfig`` (subclass).
       mj_model / mjx_model: the compiled MuJoCo model and its MJX copy.
       control_dt: seconds per control step; ``substeps`` physics steps of ``mj_model.opt.timestep``.
       max_steps: the time limit in control steps.
       image_size: side of the square camera images (pixels).
       camera_names: ('global', 'side', 'wrist').
+      event_names: the names of the task's event codes (code ``i`` is ``event_names[i]``).
       home_tcp: float32[3], TCP position at the ready pose (episodes start and end there).
       action_low / action_high: float32[4], the workspace box of (x, y, z) and grip in [0, 1].
     """
@@ -84,33 +126,24 @@ class Env:
     camera_names = scene.CAMERA_NAMES
     action_layout = ("x", "y", "z", "grip")
 
-    def __init__(
-        self,
-        objects_xml: str,
-        *,
-        max_steps: int,
-        workspace_low=(0.25, -0.30, 0.005),
-        workspace_high=(0.75, 0.30, 0.55),
-        image_size: int = 128,
-        control_dt: float = 0.1,
-        timestep: float = 0.02,
-        controller_config: controller.ControllerConfig = controller.ControllerConfig(),
-    ):
+    def __init__(self, config: EnvConfig, objects_xml: str):
+        control_dt, timestep = config.control_dt, config.timestep
         substeps = round(control_dt / timestep)
         if substeps < 1 or abs(substeps * timestep - control_dt) > 1e-9:
             raise ValueError(f"control_dt ({control_dt}) must be a whole multiple of timestep ({timestep})")
-        if int(image_size) < 1:
-            raise ValueError(f"image_size must be a positive int, got {image_size}")
+        if int(config.image_size) < 1:
+            raise ValueError(f"image_size must be a positive int, got {config.image_size}")
+        self.config = config
         self.mj_model = scene.build_model(objects_xml, timestep=timestep)
         self.mjx_model = mjx.put_model(self.mj_model)
-        self.arm = controller.ArmIndex.from_model(self.mj_model)
-        self.controller_config = controller_config
+        self.arm = control.ArmIndex.from_model(self.mj_model)
+        self.controller_config = config.controller
         self.control_dt = float(control_dt)
         self.substeps = int(substeps)
-        self.max_steps = int(max_steps)
-        self.image_size = int(image_size)
-        self.action_low = np.array([*workspace_low, 0.0], np.float32)
-        self.action_high = np.array([*workspace_high, 1.0], np.float32)
+        self.max_steps = int(config.max_steps)
+        self.image_size = int(config.image_size)
+        self.action_low = np.array([*config.workspace_low, 0.0], np.float32)
+        self.action_high = np.array([*config.workspace_high, 1.0], np.float32)
 
         home = mujoco.MjData(self.mj_model)
         home.qpos[:] = scene.home_qpos(self.mj_model)
@@ -122,7 +155,7 @@ class Env:
         self.tool_rotation = home.site_xmat[self.arm.tcp_site].reshape(3, 3).astype(np.float32)
         self._camera_ids = {n: self.mj_model.camera(n).id for n in self.camera_names}
 
-    # ----------------------------------------------------------------- task hooks (override)
+    # ----------------------------------------------------------------------- task hooks
     def _reset_task(self, rng: jax.Array, data: mjx.Data) -> tuple[mjx.Data, dict]:
         """Randomises the task objects; returns the data and the task's ``info`` entries."""
         return data, {}
@@ -135,9 +168,18 @@ class Env:
         """Watches one physics substep (register events); default: nothing."""
         return state
 
+    @property
+    @abc.abstractmethod
+    def event_names(self) -> tuple[str, ...]:
+        """The names of the task's event codes (a class attribute in each task)."""
+
+    @abc.abstractmethod
     def _evaluate(self, state: State) -> tuple[jax.Array, jax.Array, jax.Array]:
         """``(success, failed, stage)`` of the task after a control step (before latching)."""
-        return jnp.zeros((), bool), jnp.zeros((), bool), state.stage
+
+    @abc.abstractmethod
+    def expert_plan(self, state: State, rng: jax.Array) -> expert.Plan:
+        """The scripted demonstration of the episode that starts at ``state`` (jittered by ``rng``)."""
 
     # ----------------------------------------------------------------------------- the API
     def reset(self, rng: jax.Array) -> State:
@@ -154,7 +196,6 @@ class Env:
         zero = jnp.zeros((), jnp.int32)
         return State(
             data=data,
-            obs={},
             success=jnp.zeros((), bool),
             failed=jnp.zeros((), bool),
             stage=zero,
@@ -179,10 +220,10 @@ class Env:
             raise ValueError(f"action must have shape (4,) = (x, y, z, grip), got {jnp.shape(action)}")
         target, is_nan, clipped = self.sanitize_action(action, state.info["target"])
         q_prev = state.info["q_command"]
-        q_next = controller.ik_command(
+        q_next = control.ik_command(
             q_prev, target[:3], jnp.asarray(self.tool_rotation), jnp.asarray(self.q_home),
             self.control_dt, self.controller_config)
-        fingers = controller.finger_command(target[3])
+        fingers = control.finger_command(target[3])
 
         def substep(s: State, k):
             alpha = (k + 1.0) / self.substeps

@@ -16,6 +16,8 @@ the observation windows there coincide while the next motion differs (towards de
 time, home the second) - the multi-modal action ambiguity the paper studies.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -23,26 +25,27 @@ import numpy as np
 from tfdp_jax.sim import env as env_lib
 from tfdp_jax.sim import expert, fr3
 
-DEFAULT_CONFIG = dict(
-    max_steps=180,
-    image_size=128,
-    control_dt=0.1,
-    timestep=0.02,
-    keyboard_center=(0.5, 0.0),
-    position_noise=0.02,  # m, uniform in x and y
-    yaw_noise_deg=5.0,
-    key_travel=0.008,
-    press_threshold=0.005,
-    release_threshold=0.002,
-    key_stiffness=200.0,  # N/m
-    home_tolerance=0.03,
+
+@dataclasses.dataclass(frozen=True)
+class KeyboardConfig(env_lib.EnvConfig):
+    """The keyboard task's defaults (lengths in m, angles in degrees, times in control steps)."""
+
+    max_steps: int = 180
+    keyboard_center: tuple[float, float] = (0.5, 0.0)
+    position_noise: float = 0.02  # uniform in x and y
+    yaw_noise_deg: float = 5.0
+    key_travel: float = 0.008
+    press_threshold: float = 0.005
+    release_threshold: float = 0.002
+    key_stiffness: float = 200.0  # N/m
+    home_tolerance: float = 0.03
     # expert
-    hover_height=0.06,  # above the key tops
-    press_depth=0.012,  # TCP target below the resting key top
-    hover_dwell_steps=6,  # >= n_obs_steps + 2
-    timing_jitter=0.2,
-    waypoint_jitter=0.01,  # m, hover/home positions (+-, clipped to each key's margin)
-)
+    hover_height: float = 0.06  # above the key tops
+    press_depth: float = 0.012  # TCP target below the resting key top
+    hover_dwell_steps: int = 6  # >= n_obs_steps + 2
+    timing_jitter: float = 0.2
+    waypoint_jitter: float = 0.01  # hover/home positions (+-, clipped to each key's margin)
+
 
 # name, centre (x, y) in the keyboard frame, half extents (x, y), material.
 KEYS = (
@@ -62,16 +65,16 @@ KEY_HALF_Z = 0.007
 KEY_REST_TOP = 2 * BASE_HALF[2] + 0.002 + 2 * KEY_HALF_Z  # resting key top above the table (m)
 
 
-def keyboard_xml(config: dict) -> str:
+def keyboard_xml(config: KeyboardConfig) -> str:
     """The keyboard body (placed at the nominal pose; ``model_of`` moves it per episode)."""
-    cx, cy = config["keyboard_center"]
-    preload = 0.5 * config["key_travel"]
+    cx, cy = config.keyboard_center
+    preload = 0.5 * config.key_travel
     keys = []
     for name, (x, y), (hx, hy), material in KEYS:
         keys.append(
             f'<body name="key_{name}" pos="{x} {y} {KEY_REST_TOP - KEY_HALF_Z:.4g}">'
-            f'<joint name="key_{name}" type="slide" axis="0 0 1" range="{-config["key_travel"]} 0" '
-            f'stiffness="{config["key_stiffness"]}" springref="{preload}" damping="2" armature="0.1"/>'
+            f'<joint name="key_{name}" type="slide" axis="0 0 1" range="{-config.key_travel} 0" '
+            f'stiffness="{config.key_stiffness}" springref="{preload}" damping="2" armature="0.1"/>'
             f'<geom name="key_{name}" type="box" size="{hx} {hy} {KEY_HALF_Z}" mass="0.02" '
             f'material="{material}" condim="1" contype="{fr3.PRESSABLE_BITS}" conaffinity="0"/>'
             "</body>"
@@ -92,23 +95,13 @@ def _yaw_rotation(yaw: jax.Array) -> jax.Array:
 class KeyboardEnv(env_lib.Env):
     """The press-keyboard task on the FR3 tabletop (see the module docstring)."""
 
-    def __init__(self, **options):
-        unknown = set(options) - set(DEFAULT_CONFIG)
-        if unknown:
-            raise ValueError(f"unknown keyboard options {sorted(unknown)}; known: {sorted(DEFAULT_CONFIG)}")
-        self.config = {**DEFAULT_CONFIG, **options}
-        cfg = self.config
-        super().__init__(
-            keyboard_xml(cfg),
-            max_steps=cfg["max_steps"],
-            image_size=cfg["image_size"],
-            control_dt=cfg["control_dt"],
-            timestep=cfg["timestep"],
-        )
+    event_names = tuple(k[0] for k in KEYS)  # the pressed key's index is the event code
+
+    def __init__(self, config: KeyboardConfig = KeyboardConfig()):
+        super().__init__(config, keyboard_xml(config))
         m = self.mj_model
-        self.key_names = tuple(k[0] for k in KEYS)
         self._keyboard_body = m.body("keyboard").id
-        self._key_qpos = np.array([m.joint(f"key_{n}").qposadr[0] for n in self.key_names])
+        self._key_qpos = np.array([m.joint(f"key_{n}").qposadr[0] for n in self.event_names])
         self.key_offsets = np.array([k[1] for k in KEYS], np.float32)  # (K, 2), keyboard frame
         self.key_half = np.array([k[2] for k in KEYS], np.float32)  # (K, 2)
 
@@ -116,10 +109,10 @@ class KeyboardEnv(env_lib.Env):
     def _reset_task(self, rng, data):
         cfg = self.config
         k_pos, k_yaw = jax.random.split(rng)
-        noise = cfg["position_noise"]
-        center = jnp.asarray(cfg["keyboard_center"], jnp.float32) + jax.random.uniform(
+        noise = cfg.position_noise
+        center = jnp.asarray(cfg.keyboard_center, jnp.float32) + jax.random.uniform(
             k_pos, (2,), minval=-noise, maxval=noise)
-        yaw = jnp.deg2rad(cfg["yaw_noise_deg"]) * jax.random.uniform(k_yaw, (), minval=-1.0, maxval=1.0)
+        yaw = jnp.deg2rad(cfg.yaw_noise_deg) * jax.random.uniform(k_yaw, (), minval=-1.0, maxval=1.0)
         info = dict(
             keyboard_xy=center,
             keyboard_yaw=yaw,
@@ -149,19 +142,15 @@ class KeyboardEnv(env_lib.Env):
         cfg = self.config
         travel = self.key_travel(state)
         was_down = state.info["key_down"]
-        pressed = (travel > cfg["press_threshold"]) & ~was_down
-        down = jnp.where(pressed, True, jnp.where(travel < cfg["release_threshold"], False, was_down))
+        pressed = (travel > cfg.press_threshold) & ~was_down
+        down = jnp.where(pressed, True, jnp.where(travel < cfg.release_threshold, False, was_down))
         for key in range(len(KEYS)):
             state = state.add_event(jnp.int32(key), pressed[key])
         return state.replace(info=dict(state.info, key_down=down))
 
     def _evaluate(self, state):
-        expected = jnp.full((env_lib.MAX_EVENTS,), -1, jnp.int32).at[: len(SEQUENCE)].set(jnp.asarray(SEQUENCE))
-        registered = jnp.arange(env_lib.MAX_EVENTS) < state.event_count
-        wrong = jnp.any(registered & (state.events != expected)) | (state.event_count > len(SEQUENCE))
-        correct_prefix = jnp.cumprod(registered & (state.events == expected))
-        stage = jnp.sum(correct_prefix).astype(jnp.int32)
-        near_home = jnp.linalg.norm(self.tcp_pos(state) - jnp.asarray(self.home_tcp)) < self.config["home_tolerance"]
+        stage, wrong = env_lib.sequence_progress(state, SEQUENCE)
+        near_home = jnp.linalg.norm(self.tcp_pos(state) - jnp.asarray(self.home_tcp)) < self.config.home_tolerance
         success = (stage == len(SEQUENCE)) & ~wrong & near_home
         return success, wrong, stage
 
@@ -178,17 +167,17 @@ class KeyboardEnv(env_lib.Env):
         k_space, k_del, k_home, k_time = jax.random.split(rng, 4)
         rot = _yaw_rotation(state.info["keyboard_yaw"])
         keys = self.key_centers(state.info)
-        jitter = cfg["waypoint_jitter"]
+        jitter = cfg.waypoint_jitter
 
         def hover(key_rng, key):
             # jitter within the key (pad half-width 1 cm; keep 4 mm clear of the key's edge)
             margin = jnp.clip(jnp.asarray(self.key_half[key]) - 0.004, 0.0, jitter)
             local = jax.random.uniform(key_rng, (3,), minval=-1.0, maxval=1.0)
             offset_xy = rot @ (local[:2] * margin)
-            return keys[key] + jnp.concatenate([offset_xy, jnp.array([cfg["hover_height"]]) + local[2] * jitter * 0.5])
+            return keys[key] + jnp.concatenate([offset_xy, jnp.array([cfg.hover_height]) + local[2] * jitter * 0.5])
 
         h_space, h_del = hover(k_space, SPACE), hover(k_del, DELETE)
-        press = lambda h: h.at[2].set(KEY_REST_TOP - cfg["press_depth"])
+        press = lambda h: h.at[2].set(KEY_REST_TOP - cfg.press_depth)
         home = jnp.asarray(self.home_tcp)
         home_end = home + jax.random.uniform(k_home, (3,), minval=-jitter, maxval=jitter) * jnp.array([1.0, 1.0, 0.5])
         # (waypoint, seconds to reach it from the previous one); the dwells after the two space
@@ -204,6 +193,6 @@ class KeyboardEnv(env_lib.Env):
         ]
         points = jnp.stack([home] + [p for p, _, _ in script])
         waypoints = jnp.concatenate([points, jnp.ones((points.shape[0], 1))], axis=1)
-        steps = jnp.asarray([sec / cfg["control_dt"] for _, sec, _ in script], jnp.float32)
-        floors = jnp.asarray([cfg["hover_dwell_steps"] if ma2 else 0.0 for _, _, ma2 in script], jnp.float32)
-        return expert.jittered_plan(k_time, waypoints, steps, floors, cfg["timing_jitter"])
+        steps = jnp.asarray([sec / cfg.control_dt for _, sec, _ in script], jnp.float32)
+        floors = jnp.asarray([cfg.hover_dwell_steps if ma2 else 0.0 for _, _, ma2 in script], jnp.float32)
+        return expert.jittered_plan(k_time, waypoints, steps, floors, cfg.timing_jitter)
