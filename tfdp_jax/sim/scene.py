@@ -26,6 +26,8 @@ _MATERIALS = """
 <material name="key_blue" rgba="0.2 0.45 0.9 1"/>
 <material name="key_red" rgba="0.9 0.25 0.2 1"/>
 <material name="cube_red" rgba="0.85 0.15 0.15 1"/>
+<material name="mark_start" rgba="0.95 0.8 0.2 1"/>
+<material name="mark_target" rgba="0.95 0.95 0.92 1"/>
 """
 
 

@@ -13,6 +13,7 @@ import dataclasses
 
 from tfdp_jax.sim.env import Env, EnvConfig
 from tfdp_jax.sim.tasks.keyboard import KeyboardConfig, KeyboardEnv
+from tfdp_jax.sim.tasks.place_cube import PlaceCubeConfig, PlaceCubeEnv
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,13 +44,18 @@ class TaskSpec:
 
 
 TASKS: dict[str, TaskSpec] = {
+    "place_cube": TaskSpec(
+        env_class=PlaceCubeEnv, config_class=PlaceCubeConfig, demonstrations=30,
+        paper_table_i={"dp": 16.67, "dp_histact": 8.33, "tfdp_trace": 75.00, "tfdp": 91.67},
+        paper_table_ii={"dp": 0.00, "tfdp_trace": 50.00, "tfdp": 91.67},
+        ambiguity_horizon_s=4.0),
     "keyboard": TaskSpec(
         env_class=KeyboardEnv, config_class=KeyboardConfig, demonstrations=30,
         paper_table_i={"dp": 8.33, "dp_histact": 16.67, "tfdp_trace": 75.00, "tfdp": 100.00},
         paper_table_ii={"dp": 0.00, "tfdp_trace": 66.67, "tfdp": 91.67},
         ambiguity_horizon_s=2.0),
 }
-"""The registered tasks; 'place_cube' and 'drawers' are not built yet."""
+"""The registered tasks; the paper's third task, 'drawers', is not built yet."""
 
 
 def make_env(task: str, **overrides) -> Env:
