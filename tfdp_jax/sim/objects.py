@@ -5,7 +5,11 @@ table and be squeezed by the two finger pads, and nothing else: the fingertip sp
 pass through it. It is held by friction alone: with pad force ``N`` per finger and friction
 coefficient ``mu`` (MuJoCo takes the larger of the two geoms'), it stays in the hand while
 ``2 mu N > m g``. The contact's ``solref`` = (time constant, damping ratio) and ``solimp`` set
-how soft it is (MuJoCo clamps the time constant to at least two physics steps).
+how soft it is (MuJoCo clamps the time constant to at least two physics steps). Soft friction lets
+a held cube creep down between the pads, whatever its mass and the grip force: in the place-cube
+scene at the 20 ms step it stays in the hand for several seconds, more than the expert's carries
+(about 3 s) but not for ever. A larger ``opt.impratio`` (stiffer friction) stopped the creep in
+MuJoCo but made MJX squirt an off-centre cube out of the closing fingers, so it stays at 1.
 
 A mark is a thin visual square on a mocap body: it collides with nothing, and a task moves it per
 episode through ``data.mocap_pos``.
@@ -89,7 +93,10 @@ class Cube:
 
     def touched_by(self, data: mjx.Data, geoms: tuple[int, ...]) -> jax.Array:
         """bool[], some contact between the cube and one of ``geoms`` is penetrating (dist < 0)."""
-        pair = data.contact.geom
+        # MJX keeps the contacts in its backend's part of Data (``_impl``) since it has several
+        # backends; older releases had them on Data itself.
+        contact = getattr(data, "_impl", data).contact
+        pair = contact.geom
         mine = (pair[:, 0] == self.geom) | (pair[:, 1] == self.geom)
         other = jnp.isin(pair[:, 0], jnp.asarray(geoms)) | jnp.isin(pair[:, 1], jnp.asarray(geoms))
-        return jnp.any(mine & other & (data.contact.dist < 0))
+        return jnp.any(mine & other & (contact.dist < 0))
