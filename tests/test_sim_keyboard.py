@@ -1,7 +1,8 @@
-"""The keyboard task: expert success, rules, batching, cameras and the two-hover ambiguity.
+"""The keyboard task: expert success on 40 seeds, its rules and cameras.
 
-One compiled single-env rollout (with 32x32 images, any action sequence) is shared by most tests;
-on CPU, looping it over seeds is faster than vmapping MJX. A short vmapped run checks batching.
+Batching and the two-hover ambiguity are checked for every task in ``test_sim_tasks``. One
+compiled single-env rollout (with 32x32 images, any action sequence) is shared by most tests; on
+CPU, looping it over seeds is faster than vmapping MJX.
 """
 
 import jax
@@ -14,8 +15,6 @@ from tfdp_jax.sim.tasks import keyboard
 from tfdp_jax.trace import project
 
 SEEDS = 40
-BATCH = 4
-BATCH_STEPS = 10
 IMAGE = 32
 
 
@@ -84,44 +83,6 @@ def test_keyboard_pose_is_randomised_within_bounds(env, keys):
     center = np.asarray(keyboard.KeyboardConfig().keyboard_center)
     assert np.all(np.abs(xy - center) <= 0.02 + 1e-6) and np.std(xy[:, 0]) > 0.005
     assert np.all(np.abs(yaw) <= np.deg2rad(5) + 1e-6) and np.std(yaw) > 0.01
-
-
-def test_vmapped_envs_equal_single_env_runs(env, keys, reset_and_plan, single_runs):
-    states, _, actions = jax.vmap(reset_and_plan)(keys[:BATCH])
-    run = jax.jit(jax.vmap(lambda s, a: demos.rollout(env, s, a, render=False)))
-    final, traj = jax.device_get(run(states, actions[:, :BATCH_STEPS]))
-    for i, (_, single, _) in enumerate(single_runs[:BATCH]):
-        np.testing.assert_allclose(traj["ee_pos"][i], single["ee_pos"][:BATCH_STEPS], atol=1e-4)
-        np.testing.assert_array_equal(traj["event_count"][i], single["event_count"][:BATCH_STEPS])
-        np.testing.assert_array_equal(traj["stage"][i], single["stage"][:BATCH_STEPS])
-
-
-def _window_close(ee, imgs, t1, t2, steps=3):
-    pos = np.abs(ee[t1 - steps + 1: t1 + 1] - ee[t2 - steps + 1: t2 + 1]).max() < 0.005
-    diff = np.abs(imgs[t1 - steps + 1: t1 + 1].astype(int) - imgs[t2 - steps + 1: t2 + 1].astype(int))
-    return pos and diff.mean() < 3.0
-
-
-def test_every_demo_has_two_identical_hovers_with_different_futures(env, single_runs):
-    horizon = int(round(2.0 / env.control_dt))
-    for final, traj, plan in single_runs:
-        if not final.success:
-            continue
-        length = int(np.ceil(plan.ends[-1]))
-        ee = traj["ee_pos"][:length]
-        imgs = np.concatenate([traj[n][:length] for n in env.camera_names], axis=-1)
-        found = False
-        for t1 in range(2, length - horizon):
-            for t2 in range(t1 + horizon, length - horizon):
-                if np.abs(ee[t1] - ee[t2]).max() > 0.005:
-                    continue
-                apart = np.linalg.norm(ee[t1 + horizon] - ee[t2 + horizon]) > 0.1
-                if apart and _window_close(ee, imgs, t1, t2):
-                    found = True
-                    break
-            if found:
-                break
-        assert found, "no pair of coinciding observation windows with diverging futures"
 
 
 def test_projected_tcp_lands_on_a_gripper_pixel(env, reset_and_plan):
