@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from tfdp_jax.sim import controller, fr3, scene
+from tfdp_jax.sim.robot import controller, fr3, scene
 
 # Franka's published modified-DH table and limits, typed in again here (not imported).
 A = [0, 0, 0, 0.0825, -0.0825, 0, 0.088]

@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tfdp_jax.sim import demos, expert, fr3, make_env
+from tfdp_jax.sim import demos, expert, make_env
+from tfdp_jax.sim.robot import fr3
 from tfdp_jax.sim.tasks import keyboard
 from tfdp_jax.trace import project
 

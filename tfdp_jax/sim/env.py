@@ -29,8 +29,9 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from tfdp_jax.sim import controller as control
-from tfdp_jax.sim import expert, fr3, scene
+from tfdp_jax.sim import expert
+from tfdp_jax.sim.robot import controller as control
+from tfdp_jax.sim.robot import fr3, scene
 
 MAX_EVENTS = 16
 

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 
-from tfdp_jax.sim import fr3
+from tfdp_jax.sim.robot import fr3
 
 MARK_HALF_THICKNESS = 0.0005
 

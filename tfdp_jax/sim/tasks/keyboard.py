@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from tfdp_jax.sim import env as env_lib
-from tfdp_jax.sim import expert, fr3
+from tfdp_jax.sim import expert
+from tfdp_jax.sim.robot import fr3
 
 
 @dataclasses.dataclass(frozen=True)

@@ -9,7 +9,7 @@ the robot's right; ``wrist`` rides on the hand (see ``fr3``).
 import mujoco
 import numpy as np
 
-from tfdp_jax.sim import fr3
+from tfdp_jax.sim.robot import fr3
 
 WORKSPACE_CENTER = (0.5, 0.0, 0.0)
 GLOBAL_CAMERA = dict(pos=(0.43, 0.0, 1.1), target=(0.43, 0.0, 0.0), up=(1.0, 0.0, 0.0), fovy=45.0)

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from tfdp_jax.sim import fr3
+from tfdp_jax.sim.robot import fr3
 
 
 @dataclasses.dataclass(frozen=True)
