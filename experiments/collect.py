@@ -1,6 +1,6 @@
 """Collect scripted expert demonstrations in MJX.
 
-    python -m experiments.collect --task keyboard --episodes 30 --out data/keyboard \
+    python -m experiments.collect --task keyboard --episodes 30 [--out data/keyboard] \
         [--seed S] [--image-size 128] [--batch-size B] [--preview]
 
 Batched expert rollouts (one jitted, vmapped scan per batch); only successful episodes are kept
@@ -21,16 +21,20 @@ from tfdp_jax.sim.demos import collect_demos
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", required=True, choices=sorted(TASKS))
-    parser.add_argument("--episodes", type=int, default=30)
-    parser.add_argument("--out", required=True, help="dataset folder")
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="successful demonstrations to write (default: the paper's for the task)")
+    parser.add_argument("--out", default=None, help="dataset folder (default: data/<task>)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--batch-size", type=int, default=None,
                         help="episodes per vmapped rollout (default: 8 on a GPU, 1 on the CPU)")
     parser.add_argument("--preview", action="store_true", help="write preview.png of episode 0")
     args = parser.parse_args(argv)
+    if args.episodes is None:
+        args.episodes = TASKS[args.task].demonstrations
     if args.episodes < 1 or (args.batch_size or 1) < 1 or args.image_size < 1:
         parser.error("--episodes, --batch-size and --image-size must be positive")
+    args.out = args.out or os.path.join("data", args.task)
     return args
 
 
