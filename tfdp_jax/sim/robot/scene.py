@@ -9,7 +9,7 @@ the robot's right; ``wrist`` rides on the hand (see ``fr3``).
 import mujoco
 import numpy as np
 
-from tfdp_jax.sim import fr3
+from tfdp_jax.sim.robot import fr3
 
 WORKSPACE_CENTER = (0.5, 0.0, 0.0)
 GLOBAL_CAMERA = dict(pos=(0.43, 0.0, 1.1), target=(0.43, 0.0, 0.0), up=(1.0, 0.0, 0.0), fovy=45.0)
@@ -26,6 +26,8 @@ _MATERIALS = """
 <material name="key_blue" rgba="0.2 0.45 0.9 1"/>
 <material name="key_red" rgba="0.9 0.25 0.2 1"/>
 <material name="cube_red" rgba="0.85 0.15 0.15 1"/>
+<material name="mark_start" rgba="0.95 0.8 0.2 1"/>
+<material name="mark_target" rgba="0.95 0.95 0.92 1"/>
 """
 
 
