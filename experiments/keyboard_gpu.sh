@@ -10,6 +10,9 @@
 #       runs/replicate_keyboard_paper/tfdp; beside it the same TF-DP with the CPU-sized 'quick'
 #       networks in a 2 x 2 grid (crop 0.9 / 1.0 x floor 0 / 0.3), cheap enough to say which
 #       setting matters.
+#   bash experiments/keyboard_gpu.sh grid CROP FLOOR
+#       the quick-network grid alone, beside quick-network DP and TF-DP (trace) at CROP / FLOOR:
+#       what a few minutes of GPU can say about the settings and about the variants.
 #   bash experiments/keyboard_gpu.sh variants CROP FLOOR dp,dp_histact,tfdp_trace
 #       the other variants with the paper's networks and the same settings, side by side, into
 #       runs/replicate_keyboard_paper/<variant> (where experiments.replicate finds them).
@@ -21,15 +24,26 @@ common="--task keyboard --image-size 128 --batch-size 256 --learning-rate 3e-4 -
 paper="$common --preset paper --dtype bfloat16"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 
-case $mode in
-  recipe)
-    python -m experiments.train $paper --variant tfdp --out runs/replicate_keyboard_paper/tfdp &
+quick_grid() {
     for grid_crop in 0.9 1.0; do
       for grid_floor in 0.0 0.3; do
         name="quick_crop${grid_crop}_floor${grid_floor}"
         python -m experiments.train $common --preset quick --variant tfdp --crop-fraction "$grid_crop" \
           --field-floor "$grid_floor" --out "runs/grid/$name" > "runs/grid_$name.log" 2>&1 &
       done
+    done
+}
+
+case $mode in
+  recipe)
+    python -m experiments.train $paper --variant tfdp --out runs/replicate_keyboard_paper/tfdp &
+    quick_grid
+    ;;
+  grid)
+    quick_grid
+    for variant in dp tfdp_trace; do
+      python -m experiments.train $common --preset quick --variant "$variant" \
+        --out "runs/grid/quick_${variant}_crop${crop}_floor${floor}" > "runs/grid_quick_$variant.log" 2>&1 &
     done
     ;;
   variants)
@@ -38,6 +52,6 @@ case $mode in
         > "runs/paper_$variant.log" 2>&1 &
     done
     ;;
-  *) echo "usage: $0 recipe|variants CROP FLOOR [VARIANTS]" >&2; exit 2 ;;
+  *) echo "usage: $0 recipe|grid|variants CROP FLOOR [VARIANTS]" >&2; exit 2 ;;
 esac
 wait
