@@ -83,7 +83,7 @@ def run_open_loop(checkpoint_dir: str, data_dir: str | None = None, episodes: st
                   sampler: str | None = None, steps: int | None = None,
                   train_data_dir: str | None = None, time_weight: float = DEFAULT_TIME_WEIGHT,
                   batch_size: int = 64, sampler_rng_seed: int = 0, warn=None,
-                  show_bar: bool = False) -> dict:
+                  show_bar: bool = False, checkpoint_step: int | None = None) -> dict:
     """The diagnostic's results dict (see ``build_parser`` for the arguments' meaning).
 
     Raises:
@@ -117,7 +117,11 @@ def run_open_loop(checkpoint_dir: str, data_dir: str | None = None, episodes: st
                          f"{dataset.image_size[1]}, the policy of {checkpoint_dir} takes "
                          f"{cfg.image_size} x {cfg.image_size}")
     chosen = parse_episodes(episodes, dataset.num_episodes)
-    policy, params, checkpoint_step = load_trained_policy(checkpoint_dir)
+    try:
+        policy, params, checkpoint_step = load_trained_policy(checkpoint_dir, checkpoint_step)
+    except FileNotFoundError as error:  # orbax names no step that exists; say which do
+        raise FileNotFoundError(f"--checkpoint-step {checkpoint_step}: {checkpoint_dir} has no such "
+                                f"checkpoint ({error})") from None
     policy = with_sampler(policy, sampler, steps)
     bounds = np.asarray(dataset.episode_bounds)
     frames = np.concatenate([np.arange(*bounds[e]) for e in chosen]).astype(np.int32)
@@ -222,6 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="nn+time: metres per control step of the time coordinate")
     parser.add_argument("--batch-size", type=int, default=64, help="windows per policy call")
     parser.add_argument("--sampler-seed", type=int, default=0)
+    parser.add_argument("--checkpoint-step", type=int, default=None,
+                        help="which of the run's checkpoints (default: the latest)")
     parser.add_argument("--json", default=None, help="output file (default: CHECKPOINT/open_loop.json)")
     return parser
 
@@ -235,7 +241,8 @@ def main(argv=None) -> int:
     try:
         results = run_open_loop(args.checkpoint, args.data, args.episodes, args.sampler,
                                 args.sample_steps, args.train_data, args.time_weight,
-                                args.batch_size, args.sampler_seed, warn=warn, show_bar=True)
+                                args.batch_size, args.sampler_seed, warn=warn, show_bar=True,
+                                checkpoint_step=args.checkpoint_step)
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

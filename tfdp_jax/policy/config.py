@@ -158,8 +158,13 @@ SMOKE = PolicyConfig(
 
 QUICK = PolicyConfig(
     image_size=64, trunk_widths=(32, 32, 64, 128), ee_pos_widths=(32, 32),
-    down_dims=(64, 128, 256), n_groups=8, step_embed_dim=64, num_train_steps=50, sampler="ddim")
+    down_dims=(64, 128, 256), n_groups=8, step_embed_dim=64, num_train_steps=50, sampler="ddim",
+    crop_fraction=1.0, rendering=TraceRendering(focus_floor=0.3))
 """A small policy sized to train in minutes on a CPU. It samples with DDIM-10 (the same
-epsilon network and loss as DDPM): DDPM-50 made a 24-seed evaluation take 20 minutes there."""
+epsilon network and loss as DDPM): DDPM-50 made a 24-seed evaluation take 20 minutes there. No
+random crop and a field floor of 0.3 (the focused global view keeps 30 % of the scene away from the
+trace): with these and the quick training preset, TF-DP's open-loop error on held-out
+demonstrations fell below holding still (``experiments/RESULTS.md``); which of the changes
+mattered is not measured."""
 
 PRESETS = {"paper": PAPER, "smoke": SMOKE, "quick": QUICK}
