@@ -267,7 +267,8 @@ def run(args: argparse.Namespace) -> tuple[int, dict | None]:
     """The job of ``args``: (exit code, the evaluation's results or None)."""
     try:
         seeds = evaluation_seeds(args)
-        curve_epochs(args)  # a malformed --eval-epochs fails before collection and training
+        if curve_epochs(args) and seeds is None:  # checked before collection and training
+            raise ValueError("--eval-epochs needs an evaluation: --task, and --eval-seeds not 'none'")
         evaluation = SnapshotEvaluation(args, seeds) if seeds is not None else None
         data_dir = task_dataset(args) if args.task else args.data
         _, state, history, out = run_training(args, data_dir, evaluation)

@@ -1,0 +1,50 @@
+"""experiments.train's flags map onto the configurations as documented (no training here)."""
+
+import pytest
+
+from experiments import train
+
+
+def _configs(*flags):
+    return train.build_configs(train.parse_args(["--task", "keyboard", *flags]))
+
+
+def test_without_a_preset_the_cpu_gets_the_quick_one(capsys):
+    args = train.parse_args(["--task", "keyboard"])
+    assert args.preset == "quick"  # the tests run on JAX's CPU backend
+    assert "preset 'quick' (JAX backend cpu" in capsys.readouterr().err
+
+
+def test_recipe_flags_override_the_preset_and_nothing_else():
+    policy, config = _configs("--preset", "paper", "--epochs", "150", "--batch-size", "256",
+                              "--learning-rate", "3e-4", "--dtype", "bfloat16", "--crop-fraction",
+                              "1.0", "--field-floor", "0.3", "--n-action-steps", "2")
+    assert (policy.dtype, policy.crop_fraction, policy.rendering.focus_floor, policy.n_action_steps) == (
+        "bfloat16", 1.0, 0.3, 2)
+    assert (config.epochs, config.batch_size, config.learning_rate) == (150.0, 256, 3e-4)
+    assert config.warmup_steps == 500 and policy.down_dims == (512, 1024, 2048)  # the paper's, kept
+    assert policy.rendering.field_sigma == 8.0
+
+
+def test_steps_replace_a_presets_epochs_and_cannot_be_given_with_them():
+    _, config = _configs("--preset", "quick", "--steps", "7")
+    assert (config.num_steps, config.epochs) == (7, None)
+    with pytest.raises(SystemExit):
+        train.parse_args(["--task", "keyboard", "--steps", "7", "--epochs", "2"])
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--eval-epochs", "50,x"], "--eval-epochs must look like"),
+    (["--eval-epochs", "0"], "--eval-epochs must be positive"),
+    (["--eval-epochs", "50", "--eval-seeds", "none"], "--eval-epochs needs an evaluation"),
+])
+def test_a_bad_learning_curve_fails_before_anything_runs(flags, message, capsys, monkeypatch):
+    import tfdp_jax.sim.demos
+
+    def no_collection(*_, **__):
+        raise AssertionError("collection started despite a bad --eval-epochs")
+
+    monkeypatch.setattr(tfdp_jax.sim.demos, "collect_demos", no_collection)
+    code, results = train.run(train.parse_args(["--task", "keyboard", "--preset", "smoke", *flags]))
+    assert (code, results) == (2, None)
+    assert message in capsys.readouterr().err
