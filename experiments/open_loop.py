@@ -91,8 +91,9 @@ def run_open_loop(checkpoint_dir: str, data_dir: str | None = None, episodes: st
     """
     from tfdp_jax.data import load_dataset, read_meta
     from tfdp_jax.data.episode import episode_paths
-    from tfdp_jax.eval import (Trajectories, executed_frames, grip_error, nearest_window_actions,
-                               position_error, predict_windows, read_trajectories, summarize)
+    from tfdp_jax.eval import (Trajectories, device_description, executed_frames, grip_error,
+                               nearest_window_actions, position_error, predict_windows,
+                               read_trajectories, summarize)
     from tfdp_jax.training import load_trained_policy, read_run_files, recorded_training_data
     from tfdp_jax.training.checkpoint import POLICY_CONFIG
 
@@ -180,7 +181,7 @@ def run_open_loop(checkpoint_dir: str, data_dir: str | None = None, episodes: st
         "time_weight_m_per_step": time_weight,
         "episodes": [{"index": e, "file": os.path.basename(paths[e])} for e in chosen],
         "stages": list(names), "position_cm": summarize(errors, labels, names), "grip": grip,
-        "predict_seconds": seconds,
+        "predict_seconds": seconds, "device": device_description(),
         "windows": [{"episode": episode_of[int(s)], "frame": int(t - s),
                      "stage": names[l] if l >= 0 else None,
                      **{f"{m}_cm": None if errors[m] is None else float(100 * errors[m][i])

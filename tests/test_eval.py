@@ -6,6 +6,7 @@ and a NumPy pinhole projection for the video's trace panel.
 """
 
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -176,6 +177,9 @@ def test_summary_names_events_and_classifies_failures(short_env):
                       sampler_steps=10)
     assert results["success"] == [True, False, False] and results["success_rate"] == pytest.approx(1 / 3)
     assert results["seeds"] == [4, 5, 6] and results["stage"] == [3, 1, 1]
+    # where it was measured: the tests run on JAX's CPU backend
+    assert results["device"].startswith(f"cpu x{len(jax.local_devices())} (")
+    assert f"{os.cpu_count()} host cores" in results["device"] and jax.__version__ in results["device"]
     assert [e["events"] for e in results["episodes"]] == [["space", "delete", "space"],
                                                           ["space", "decoy_e"], ["space"]]
     assert [e["failure"] for e in results["episodes"]] == [

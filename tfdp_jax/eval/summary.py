@@ -7,9 +7,22 @@ prefix (event ``events[stage]`` broke the sequence), else ``time limit``.
 
 from __future__ import annotations
 
+import os
+import platform
+
+import jax
 import numpy as np
 
 from tfdp_jax.eval.rollout import Rollouts
+
+
+def device_description() -> str:
+    """Where a result is being measured: JAX's devices, the host's cores and the JAX version,
+    e.g. 'cpu x1 (2 host cores, jax 0.10.2)' or 'NVIDIA H100 80GB HBM3 x1 (16 host cores, jax 0.11.2)'."""
+    devices = jax.local_devices()
+    kind = devices[0].device_kind if devices[0].platform != "cpu" else "cpu"
+    return (f"{kind} x{len(devices)} ({os.cpu_count()} host cores, {platform.machine()}, "
+            f"jax {jax.__version__})")
 
 
 def event_names(env) -> tuple[str, ...] | None:
@@ -34,10 +47,10 @@ def summary(rollouts: Rollouts, env, *, task: str, variant: str, sampler: str,
             sampler_steps: int | None = None) -> dict:
     """A dict for ``results.json``.
 
-    Keys: task, variant, sampler, sampler_steps, seeds, success (one bool per seed),
-    success_rate (= mean(success)), stage (per seed), max_steps, episodes (per seed: seed, success,
-    stage, events (names when the task names them), steps, failure), failures (count per reason),
-    compile_seconds, run_seconds.
+    Keys: task, variant, sampler, sampler_steps, device (``device_description``), seeds, success
+    (one bool per seed), success_rate (= mean(success)), stage (per seed), max_steps, episodes (per
+    seed: seed, success, stage, events (names when the task names them), steps, failure), failures
+    (count per reason), compile_seconds, run_seconds.
     """
     names = event_names(env)
     seeds = np.asarray(rollouts.seeds).tolist()
@@ -57,6 +70,7 @@ def summary(rollouts: Rollouts, env, *, task: str, variant: str, sampler: str,
                          "steps": steps[i], "failure": failure})
     return {
         "task": task, "variant": variant, "sampler": sampler, "sampler_steps": sampler_steps,
+        "device": device_description(),
         "seeds": seeds, "success": success, "success_rate": float(np.mean(success)),
         "stage": stage, "max_steps": env.max_steps, "episodes": episodes, "failures": failures,
         "compile_seconds": rollouts.compile_seconds, "run_seconds": rollouts.run_seconds,

@@ -47,6 +47,7 @@ class EnvConfig:
       timestep: the physics step (s).
       workspace_low / workspace_high: the box (m, base frame) that TCP targets are clipped to.
       controller: the differential-IK gains.
+      home_tolerance: how near home (m) the TCP must end (``Env.sequence_then_home``).
     """
 
     max_steps: int = 180
@@ -56,6 +57,7 @@ class EnvConfig:
     workspace_low: tuple[float, float, float] = (0.25, -0.30, 0.005)
     workspace_high: tuple[float, float, float] = (0.75, 0.30, 0.55)
     controller: control.ControllerConfig = control.ControllerConfig()
+    home_tolerance: float = 0.03
 
 
 @struct.dataclass
@@ -254,6 +256,13 @@ class Env(abc.ABC):
             failed=state.failed | (open_ & failed & ~success),
             stage=jnp.where(open_, stage, state.stage),
         )
+
+    def sequence_then_home(self, state: State, sequence: tuple[int, ...]):
+        """``(success, wrong, stage)`` of a task whose goal is ``sequence`` of events, then the TCP
+        within ``config.home_tolerance`` of home (``sequence_progress`` gives stage and wrong)."""
+        stage, wrong = sequence_progress(state, sequence)
+        near_home = jnp.linalg.norm(self.tcp_pos(state) - jnp.asarray(self.home_tcp)) < self.config.home_tolerance
+        return (stage == len(sequence)) & ~wrong & near_home, wrong, stage
 
     def tcp_pos(self, state: State) -> jax.Array:
         """float32[3], the TCP site position (base frame)."""

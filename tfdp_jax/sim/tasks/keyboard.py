@@ -39,7 +39,6 @@ class KeyboardConfig(env_lib.EnvConfig):
     press_threshold: float = 0.005
     release_threshold: float = 0.002
     key_stiffness: float = 200.0  # N/m
-    home_tolerance: float = 0.03
     # expert
     hover_height: float = 0.06  # above the key tops
     press_depth: float = 0.012  # TCP target below the resting key top
@@ -150,10 +149,7 @@ class KeyboardEnv(env_lib.Env):
         return state.replace(info=dict(state.info, key_down=down))
 
     def _evaluate(self, state):
-        stage, wrong = env_lib.sequence_progress(state, SEQUENCE)
-        near_home = jnp.linalg.norm(self.tcp_pos(state) - jnp.asarray(self.home_tcp)) < self.config.home_tolerance
-        success = (stage == len(SEQUENCE)) & ~wrong & near_home
-        return success, wrong, stage
+        return self.sequence_then_home(state, SEQUENCE)
 
     # ------------------------------------------------------------------------------- expert
     def expert_plan(self, state: env_lib.State, rng: jax.Array) -> expert.Plan:

@@ -58,7 +58,6 @@ class PlaceCubeConfig(env_lib.EnvConfig):
     rest_height_tolerance: float = 0.004
     rest_speed: float = 0.02
     place_tolerance: float = 0.025
-    home_tolerance: float = 0.03
     # expert
     hover_height: float = 0.10  # TCP above the table, over a cube
     grasp_height: float = 0.012  # TCP above the table while grasping
@@ -129,10 +128,7 @@ class PlaceCubeEnv(env_lib.Env):
         return state.replace(info=info)
 
     def _evaluate(self, state):
-        stage, wrong = env_lib.sequence_progress(state, SEQUENCE)
-        near_home = jnp.linalg.norm(self.tcp_pos(state) - jnp.asarray(self.home_tcp)) < self.config.home_tolerance
-        success = (stage == len(SEQUENCE)) & ~wrong & near_home
-        return success, wrong, stage
+        return self.sequence_then_home(state, SEQUENCE)
 
     # ------------------------------------------------------------------------------- expert
     def expert_plan(self, state: env_lib.State, rng: jax.Array) -> expert.Plan:
