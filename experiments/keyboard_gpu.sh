@@ -7,9 +7,9 @@
 #
 #   bash experiments/keyboard_gpu.sh recipe CROP FLOOR
 #       TF-DP with the paper's networks (bfloat16) and crop fraction CROP, field floor FLOOR, into
-#       runs/replicate_keyboard_paper/tfdp; beside it the same TF-DP with the CPU-sized 'quick'
-#       networks in a 2 x 2 grid (crop 0.9 / 1.0 x floor 0 / 0.3), cheap enough to say which
-#       setting matters.
+#       runs/replicate_keyboard_paper/tfdp; beside it the overfit check: TF-DP with the 'quick'
+#       networks trained for 1500 epochs on the 2 demonstrations in data/keyboard_64px_overfit2
+#       (collected on the CPU and carried), then evaluated closed loop from their own scenes.
 #   bash experiments/keyboard_gpu.sh grid CROP FLOOR
 #       the quick-network grid alone, beside quick-network DP and TF-DP (trace) at CROP / FLOOR:
 #       what a few minutes of GPU can say about the settings and about the variants.
@@ -34,10 +34,19 @@ quick_grid() {
     done
 }
 
+overfit() {
+    local run=runs/overfit2_gpu
+    python -m experiments.train --data data/keyboard_64px_overfit2 --preset quick --variant tfdp \
+      --epochs 1500 --batch-size 64 --learning-rate 1e-3 --log-every 200 --checkpoint-every 1000000 \
+      --out $run > runs/overfit2_gpu.log 2>&1 &&
+    python -m experiments.evaluate --checkpoint $run --demos data/keyboard_64px_overfit2 --seeds 0-1 \
+      --out $run/eval_demos >> runs/overfit2_gpu.log 2>&1
+}
+
 case $mode in
   recipe)
     python -m experiments.train $paper --variant tfdp --out runs/replicate_keyboard_paper/tfdp &
-    quick_grid
+    overfit &
     ;;
   grid)
     quick_grid

@@ -41,10 +41,11 @@ class KeyboardConfig(env_lib.EnvConfig):
     key_stiffness: float = 200.0  # N/m
     # expert
     hover_height: float = 0.06  # above the key tops
-    press_depth: float = 0.012  # TCP target below the resting key top
+    press_depth: float = 0.025  # TCP target below the resting key top (the key stops at key_travel)
     hover_dwell_steps: int = 6  # >= n_obs_steps + 2
     timing_jitter: float = 0.2
     waypoint_jitter: float = 0.01  # hover/home positions (+-, clipped to each key's margin)
+    edge_clearance: float = 0.008  # the jittered press points keep this far inside each key
 
 
 # name, centre (x, y) in the keyboard frame, half extents (x, y), material.
@@ -167,8 +168,8 @@ class KeyboardEnv(env_lib.Env):
         jitter = cfg.waypoint_jitter
 
         def hover(key_rng, key):
-            # jitter within the key (pad half-width 1 cm; keep 4 mm clear of the key's edge)
-            margin = jnp.clip(jnp.asarray(self.key_half[key]) - 0.004, 0.0, jitter)
+            # jitter within the key, edge_clearance inside its edges
+            margin = jnp.clip(jnp.asarray(self.key_half[key]) - cfg.edge_clearance, 0.0, jitter)
             local = jax.random.uniform(key_rng, (3,), minval=-1.0, maxval=1.0)
             offset_xy = rot @ (local[:2] * margin)
             return keys[key] + jnp.concatenate([offset_xy, jnp.array([cfg.hover_height]) + local[2] * jitter * 0.5])

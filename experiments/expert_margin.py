@@ -1,0 +1,96 @@
+"""How far off a policy's actions may be before a task fails: the scripted expert, with its
+position targets shifted by a constant offset along one axis, over a few seeds.
+
+    python -m experiments.expert_margin --task keyboard --axis z \
+        --offsets 0,0.003,0.006,0.009,0.012 [--seeds 8] [--set press_depth=0.02] [--out FILE]
+
+For each offset d, the expert's actions a_t = (x, y, z, grip) become a_t + d e_axis at every
+step; the table gives the success rate and the mean stage reached. A policy whose executed targets
+are biased by more than the largest offset that still succeeds cannot solve the task, however
+well it has learned the motion. ``--set NAME=VALUE`` overrides a field of the task's configuration
+(for example the expert's ``press_depth``), to compare task designs by their margins.
+"""
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tfdp_jax.sim import TASKS, make_env
+from tfdp_jax.sim.demos import episode_reset_key, plan_actions, rollout
+
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def parse_overrides(items: list[str], config_class) -> dict:
+    """``["press_depth=0.02"]`` -> ``{"press_depth": 0.02}``, typed by the config's defaults."""
+    fields = {f.name: f for f in dataclasses.fields(config_class)}
+    overrides = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or name not in fields:
+            raise SystemExit(f"--set {item!r}: expected NAME=VALUE with NAME one of {sorted(fields)}")
+        default = getattr(config_class(), name)
+        try:
+            overrides[name] = type(default)(value)
+        except (TypeError, ValueError):
+            raise SystemExit(f"--set {item!r}: {name} takes a {type(default).__name__}, got {value!r}")
+    return overrides
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", required=True, choices=sorted(TASKS))
+    parser.add_argument("--axis", default="z", choices=sorted(AXES))
+    parser.add_argument("--offsets", default="0,0.003,0.006,0.009,0.012",
+                        help="comma-separated offsets in metres (default: %(default)s)")
+    parser.add_argument("--seeds", type=int, default=8, help="episodes per offset (seeds 0..N-1)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE",
+                        help="override fields of the task's configuration")
+    parser.add_argument("--out", default=None, help="write the table as JSON here")
+    args = parser.parse_args(argv)
+    try:
+        args.offsets = [float(v) for v in args.offsets.split(",")]
+    except ValueError:
+        parser.error(f"--offsets must be comma-separated numbers, got {args.offsets!r}")
+    if args.seeds < 1:
+        parser.error("--seeds must be positive")
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    overrides = parse_overrides(args.set, TASKS[args.task].config_class)
+    env = make_env(args.task, **overrides)
+    axis = AXES[args.axis]
+
+    @jax.jit
+    def episode(rng, offset):
+        state = env.reset(episode_reset_key(rng))
+        actions = plan_actions(env.expert_plan(state, jax.random.split(rng)[1]), env.max_steps)
+        final, _ = rollout(env, state, actions.at[:, axis].add(offset), render=False)
+        return final.success, final.stage
+
+    rows, start = [], time.time()
+    for offset in args.offsets:
+        outcomes = [episode(jax.random.fold_in(jax.random.PRNGKey(0), i), jnp.float32(offset))
+                    for i in range(args.seeds)]
+        success = np.array([bool(s) for s, _ in outcomes])
+        stage = np.array([int(g) for _, g in outcomes])
+        rows.append(dict(offset=offset, success_rate=float(success.mean()), mean_stage=float(stage.mean())))
+        print(f"{args.axis} {offset * 1000:+6.1f} mm: success {success.mean():5.0%}  mean stage "
+              f"{stage.mean():.2f}  ({time.time() - start:.0f} s)", flush=True)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(dict(task=args.task, axis=args.axis, seeds=args.seeds, overrides=overrides,
+                           rows=rows), f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
