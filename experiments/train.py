@@ -191,9 +191,25 @@ def curve_epochs(args: argparse.Namespace) -> list[float]:
     return sorted(set(epochs))
 
 
+def cache_mismatch(meta: dict, episodes: int, task_config: dict) -> str | None:
+    """Why a cached dataset's ``meta.json`` cannot serve (too few episodes, or collected with
+    another task configuration: the fields that differ), or None if it can."""
+    if meta.get("succeeded", 0) < episodes:
+        return f"it holds {meta.get('succeeded', 0)} of the {episodes} demonstrations"
+    cached = meta.get("task_config")
+    if cached is None:
+        return "its meta.json does not record the task configuration it was collected with"
+    changed = sorted(k for k in task_config.keys() | cached.keys() if cached.get(k) != task_config.get(k))
+    if changed:
+        return "the task configuration changed since: " + ", ".join(
+            f"{k} {cached.get(k)} -> {task_config.get(k)}" for k in changed)
+    return None
+
+
 def task_dataset(args: argparse.Namespace) -> str:
-    """The dataset folder of ``--task``: collected now unless a complete one is cached."""
-    from tfdp_jax.sim.demos import collect_demos
+    """The dataset folder of ``--task``: collected now unless a complete one of the same task
+    configuration is cached."""
+    from tfdp_jax.sim.demos import collect_demos, config_record
 
     image_size = args.image_size or POLICY_PRESETS[args.preset].image_size
     paper_episodes = TASKS[args.task].demonstrations
@@ -202,9 +218,12 @@ def task_dataset(args: argparse.Namespace) -> str:
     meta_path = os.path.join(data_dir, "meta.json")
     if os.path.exists(meta_path):
         with open(meta_path) as f:
-            if json.load(f).get("succeeded", 0) >= episodes:
-                print(f"using the cached demonstrations in {data_dir}", file=sys.stderr)
-                return data_dir
+            reason = cache_mismatch(json.load(f), episodes,
+                                    config_record(TASKS[args.task].config_class(image_size=image_size)))
+        if reason is None:
+            print(f"using the cached demonstrations in {data_dir}", file=sys.stderr)
+            return data_dir
+        print(f"not reusing {data_dir}: {reason}", file=sys.stderr)
     print(f"collecting {episodes} {args.task} demonstrations ({image_size}x{image_size}) -> {data_dir}",
           file=sys.stderr)
     bar = ProgressBar(episodes)

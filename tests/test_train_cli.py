@@ -48,3 +48,23 @@ def test_a_bad_learning_curve_fails_before_anything_runs(flags, message, capsys,
     code, results = train.run(train.parse_args(["--task", "keyboard", "--preset", "smoke", *flags]))
     assert (code, results) == (2, None)
     assert message in capsys.readouterr().err
+
+
+def test_a_cached_dataset_serves_only_the_same_task_configuration():
+    config = {"press_depth": 0.025, "keyboard_center": [0.5, 0.0]}
+    meta = {"succeeded": 30, "task_config": dict(config)}
+    assert train.cache_mismatch(meta, 30, config) is None
+    assert "holds 30 of the 31" in train.cache_mismatch(meta, 31, config)
+    older = dict(meta, task_config=dict(config, press_depth=0.012))
+    assert train.cache_mismatch(older, 30, config) == "the task configuration changed since: press_depth 0.012 -> 0.025"
+    unrecorded = {"succeeded": 30}
+    assert "does not record the task configuration" in train.cache_mismatch(unrecorded, 30, config)
+
+
+def test_recollecting_into_a_folder_removes_the_older_collections_extra_episodes(tmp_path):
+    from tfdp_jax.sim.demos import remove_stale_episodes
+
+    for name in ("episode_000.npz", "episode_001.npz", "episode_002.npz", "meta.json", "notes.txt"):
+        (tmp_path / name).write_text("x")
+    remove_stale_episodes(str(tmp_path), 2)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["episode_000.npz", "episode_001.npz", "meta.json", "notes.txt"]

@@ -7,14 +7,18 @@ episode is then cut to the expert's own length (``ceil(plan.duration)`` steps) a
 it succeeded. Files: ``episode_NNN.npz`` with ``global``, ``side``, ``wrist`` (T, H, W, 3) uint8,
 ``ee_pos`` (T, 3) float32, ``action`` (T, 4) float32, ``camera_K`` (3, 3) and ``camera_T_cw``
 (4, 4) of the global camera; ``meta.json`` with the task, control rate, image size, action
-layout, seed, the attempted / succeeded counts, and ``reset_keys``: the PRNG key each episode's
-scene was reset from (``episode_reset_key``), so that a policy can be evaluated from the initial
-states of its own demonstrations (``experiments.evaluate --demos``).
+layout, seed, the attempted / succeeded counts, ``task_config`` (every field of the task's
+configuration, ``config_record``, so that a cache can tell demonstrations of another task design
+apart), and ``reset_keys``: the PRNG key each episode's scene was reset from
+(``episode_reset_key``), so that a policy can be evaluated from the initial states of its own
+demonstrations (``experiments.evaluate --demos``).
 """
 
+import dataclasses
 import json
 import math
 import os
+import re
 import time
 from typing import Callable, Optional
 
@@ -24,6 +28,12 @@ import numpy as np
 
 from tfdp_jax.sim import expert
 from tfdp_jax.sim.env import Env, State
+
+
+def config_record(config) -> dict:
+    """A task configuration as ``meta.json`` stores it (tuples as lists): comparable with a record
+    read back from a file."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
 
 
 def plan_actions(plan: expert.Plan, steps: int) -> jax.Array:
@@ -159,8 +169,19 @@ def collect_demos(
         seed=seed,
         attempted=attempted,
         succeeded=succeeded,
+        task_config=config_record(env.config),
         reset_keys=reset_keys,
     )
     with open(os.path.join(out_dir, "meta.json"), "w") as f:
         json.dump(meta, f, indent=2)
+    remove_stale_episodes(out_dir, succeeded)
     return meta
+
+
+def remove_stale_episodes(out_dir: str, count: int) -> None:
+    """Deletes ``episode_NNN.npz`` files with NNN >= count: left by an earlier collection into the
+    same folder, they are not described by the new ``meta.json``."""
+    for name in os.listdir(out_dir):
+        match = re.fullmatch(r"episode_(\d+)\.npz", name)
+        if match and int(match.group(1)) >= count:
+            os.remove(os.path.join(out_dir, name))
