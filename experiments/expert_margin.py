@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tfdp_jax.eval import device_description
 from tfdp_jax.sim import TASKS, make_env
 from tfdp_jax.sim.demos import episode_reset_key, plan_actions, rollout
 
@@ -39,7 +40,7 @@ def parse_overrides(items: list[str], config_class) -> dict:
         try:
             overrides[name] = type(default)(value)
         except (TypeError, ValueError):
-            raise SystemExit(f"--set {item!r}: {name} takes a {type(default).__name__}, got {value!r}")
+            raise SystemExit(f"--set {item!r}: {name} must be of type {type(default).__name__}, got {value!r}")
     return overrides
 
 
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
               f"{stage.mean():.2f}  ({time.time() - start:.0f} s)", flush=True)
     if args.out:
         with open(args.out, "w") as f:
-            json.dump(dict(task=args.task, axis=args.axis, seeds=args.seeds, overrides=overrides,
+            json.dump(dict(task=args.task, device=device_description(), axis=args.axis, seeds=args.seeds, overrides=overrides,
                            rows=rows), f, indent=2)
     return 0
 
