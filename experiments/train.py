@@ -5,8 +5,9 @@ demonstrations in simulation (cached under ``--data-root`` and reused), trains, 
 ``--eval-seeds`` closed-loop trials on the final EMA parameters (``experiments.evaluate
 .PolicyEvaluator``), prints one summary line and writes ``results.json`` into ``--out``. With
 ``--eval-epochs`` it also evaluates during training, with the same compiled program, and writes
-the learning curve to ``curve.json``. Without ``--preset`` it takes the paper's networks on an
-accelerator and the CPU-sized ``quick`` preset on a CPU, and says which.
+the learning curve to ``curve.json``. Without ``--preset`` it takes the ``gpu`` preset (the
+paper's networks with the recipe measured to learn the keyboard task) on an accelerator and the
+CPU-sized ``quick`` preset on a CPU, and says which.
 
 Writes into ``--out``: the run's JSON files, orbax checkpoints (``tfdp_jax.training.checkpoint``)
 and ``metrics.jsonl`` (one JSON object per report: step, loss, learning rate, gradient norm,
@@ -51,8 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--sampler", default=None, choices=("ddpm", "ddim", "flow"),
                         help="generative core (default: the preset's, ddpm)")
     parser.add_argument("--preset", default=None, choices=sorted(POLICY_PRESETS),
-                        help="network and optimisation sizes (default: 'paper' on an accelerator, "
-                             "'quick' on a CPU)")
+                        help="network and optimisation sizes (default: 'gpu', the paper's networks with "
+                             "the measured recipe, on an accelerator; 'quick' on a CPU)")
     parser.add_argument("--devices", type=int, default=None, help="devices to split the batch over (default: all)")
     length = parser.add_mutually_exclusive_group()
     length.add_argument("--steps", type=int, default=None, help="optimiser steps (default: the preset's)")
@@ -93,8 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def default_preset() -> str:
-    """'paper' where JAX has an accelerator, 'quick' on a CPU (sized to train there in minutes)."""
-    return "quick" if jax.default_backend() == "cpu" else "paper"
+    """'gpu' where JAX has an accelerator (the paper's networks with the recipe measured to learn
+    the keyboard task), 'quick' on a CPU (sized to train there in minutes)."""
+    return "quick" if jax.default_backend() == "cpu" else "gpu"
 
 
 def parse_args(argv=None) -> argparse.Namespace:

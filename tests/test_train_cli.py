@@ -68,3 +68,14 @@ def test_recollecting_into_a_folder_removes_the_older_collections_extra_episodes
         (tmp_path / name).write_text("x")
     remove_stale_episodes(str(tmp_path), 2)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["episode_000.npz", "episode_001.npz", "meta.json", "notes.txt"]
+
+
+def test_the_gpu_preset_is_the_papers_networks_with_the_measured_recipe():
+    from tfdp_jax.policy import PRESETS as POLICY
+    from tfdp_jax.training import PRESETS as TRAIN
+
+    policy, config = POLICY["gpu"], TRAIN["gpu"]
+    paper = POLICY["paper"]
+    assert (policy.trunk_widths, policy.down_dims, policy.num_train_steps) == (paper.trunk_widths, paper.down_dims, 100)
+    assert (policy.sampler, policy.dtype, policy.crop_fraction, policy.rendering.focus_floor) == ("ddim", "bfloat16", 1.0, 0.3)
+    assert (config.batch_size, config.learning_rate, config.epochs, config.warmup_steps) == (256, 3e-4, 150.0, 500)

@@ -167,4 +167,11 @@ trace): with these and the quick training preset, TF-DP's open-loop error on hel
 demonstrations fell below holding still (``experiments/RESULTS.md``); which of the changes
 mattered is not measured."""
 
-PRESETS = {"paper": PAPER, "smoke": SMOKE, "quick": QUICK}
+GPU = dataclasses.replace(PAPER, sampler="ddim", dtype="bfloat16", crop_fraction=1.0,
+                          rendering=TraceRendering(focus_floor=0.3))
+"""The paper's networks with the settings of the first recipe that solved the keyboard task on
+one GPU (with the 'gpu' training preset; ``experiments/RESULTS.md``): bfloat16 computation
+(float32 parameters), no random crop, field floor 0.3, and DDIM-10 sampling of the same
+100-step epsilon network (the paper's DDIM setting)."""
+
+PRESETS = {"paper": PAPER, "gpu": GPU, "smoke": SMOKE, "quick": QUICK}
