@@ -88,8 +88,8 @@ def main(argv=None) -> int:
               f"{stage.mean():.2f}  ({time.time() - start:.0f} s)", flush=True)
     if args.out:
         with open(args.out, "w") as f:
-            json.dump(dict(task=args.task, device=device_description(), axis=args.axis, seeds=args.seeds, overrides=overrides,
-                           rows=rows), f, indent=2)
+            json.dump(dict(task=args.task, device=device_description(), axis=args.axis,
+                           seeds=args.seeds, overrides=overrides, rows=rows), f, indent=2)
     return 0
 
 

@@ -91,9 +91,8 @@ annealed) 4.05 cm, and the earlier 2000 steps at 3e-4 were worse than holding st
 (``experiments/RESULTS.md``)."""
 
 GPU = TrainConfig(batch_size=256, learning_rate=3e-4, epochs=150.0, log_every=50)
-"""The paper's 150 epochs at batch 256 and 3e-4 (the paper's 500 warm-up steps, cosine decay):
-with the 'gpu' policy preset, TF-DP solved 6 of 24 keyboard trials where DP solved none, and the
-150 epochs of 30 keyboard demonstrations trained in 3.5 min on one H100 (``experiments/RESULTS.md``,
-``benchmarks/RESULTS.md``)."""
+"""The paper's 150 epochs at batch 256 and 3e-4 (the paper's 500 warm-up steps, cosine decay), for
+the paper's networks on one GPU: with the 'gpu' policy preset, the first recipe measured to solve
+the keyboard task (success and training time: ``experiments/RESULTS.md``)."""
 
 PRESETS = {"paper": PAPER, "gpu": GPU, "smoke": SMOKE, "quick": QUICK}
