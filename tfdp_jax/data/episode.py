@@ -8,9 +8,11 @@ A dataset is a folder of ``episode_NNN.npz`` files plus ``meta.json``. Each epis
     camera_K              float[3, 3]         global camera intrinsics (OpenCV)
     camera_T_cw           float[4, 4]         global camera world -> camera transform
 
-Everything is checked when it is read (shapes, dtypes, finiteness, a rigid ``camera_T_cw``, an
-upper-triangular ``camera_K`` with positive focal lengths); an error names the file, the field and
-what was expected. Nothing downstream checks again.
+Everything is checked when it is read and when it is written (shapes, dtypes, finiteness, a rigid
+``camera_T_cw``, an upper-triangular ``camera_K`` with positive focal lengths); an error names the
+file, the field and what was expected. Nothing downstream checks again. ``save_episode`` is the one
+writer (simulated collection, the importers of users' datasets, the synthetic test data): it
+validates, then writes atomically.
 """
 
 from __future__ import annotations
@@ -50,32 +52,37 @@ def _require_finite_float(path, field, array) -> None:
         _fail(path, field, "contains NaN or inf")
 
 
-def _check_camera(path: str, K: np.ndarray, T_cw: np.ndarray) -> None:
+def check_camera(path: str, K: np.ndarray, T_cw: np.ndarray,
+                 fields: tuple[str, str] = ("camera_K", "camera_T_cw")) -> None:
+    """Rejects a ``K`` that is not upper-triangular with K[2, 2] = 1 and positive focal lengths,
+    and a ``T_cw`` that is not a rigid transform with a proper rotation (det R = +1: a mirrored,
+    left-handed frame is rejected). ``fields`` names the two arrays in the error message."""
+    K_field, T_field = fields
     if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
-        _fail(path, "camera_K", f"must be upper-triangular with K[2, 2] = 1, got {K.tolist()}")
+        _fail(path, K_field, f"must be upper-triangular with K[2, 2] = 1, got {K.tolist()}")
     if not (K[0, 0] > 0 and K[1, 1] > 0):
-        _fail(path, "camera_K", f"must have positive focal lengths, got fx={K[0, 0]}, fy={K[1, 1]}")
+        _fail(path, K_field, f"must have positive focal lengths, got fx={K[0, 0]}, fy={K[1, 1]}")
     R = T_cw[:3, :3].astype(np.float64)
     rigid = (np.allclose(R.T @ R, np.eye(3), atol=_RIGID_TOL)
              and abs(np.linalg.det(R) - 1.0) < _RIGID_TOL
              and np.array_equal(T_cw[3], np.array([0.0, 0.0, 0.0, 1.0], T_cw.dtype)))
     if not rigid:
-        _fail(path, "camera_T_cw", "must be a rigid transform [[R, t], [0, 0, 0, 1]] with R a "
+        _fail(path, T_field, "must be a rigid transform [[R, t], [0, 0, 0, 1]] with R a "
               f"rotation (R^T R = I, det R = 1 within {_RIGID_TOL}), got {T_cw.tolist()}")
 
 
-def read_episode(path: str) -> dict[str, np.ndarray]:
-    """Reads and validates one ``episode_NNN.npz``; float fields come back as float32.
+def validate_episode(path: str, episode: dict) -> dict[str, np.ndarray]:
+    """Checks the arrays of one episode; returns them with float fields as float32.
+
+    ``path`` is the file the episode comes from or goes to (for the error message).
 
     Raises:
       EpisodeFormatError (a ValueError) naming the file and the field on any violation.
     """
-    with np.load(path) as npz:
-        missing = [f for f in EPISODE_FIELDS if f not in npz.files]
-        if missing:
-            _fail(path, missing[0], f"is missing (an episode needs {', '.join(EPISODE_FIELDS)})")
-        episode = {f: npz[f] for f in EPISODE_FIELDS}
-
+    missing = [f for f in EPISODE_FIELDS if f not in episode]
+    if missing:
+        _fail(path, missing[0], f"is missing (an episode needs {', '.join(EPISODE_FIELDS)})")
+    episode = {f: np.asarray(episode[f]) for f in EPISODE_FIELDS}
     num_frames = episode["global"].shape[0] if episode["global"].ndim == 4 else None
     height, width = (episode["global"].shape[1:3] if num_frames is not None else (None, None))
     if not num_frames:
@@ -91,8 +98,19 @@ def read_episode(path: str) -> dict[str, np.ndarray]:
     for field in ("ee_pos", "action", "camera_K", "camera_T_cw"):
         _require_finite_float(path, field, episode[field])
         episode[field] = episode[field].astype(np.float32)
-    _check_camera(path, episode["camera_K"], episode["camera_T_cw"])
+    check_camera(path, episode["camera_K"], episode["camera_T_cw"])
     return episode
+
+
+def read_episode(path: str) -> dict[str, np.ndarray]:
+    """Reads and validates one ``episode_NNN.npz``; float fields come back as float32.
+
+    Raises:
+      EpisodeFormatError (a ValueError) naming the file and the field on any violation.
+    """
+    with np.load(path) as npz:
+        episode = {f: npz[f] for f in EPISODE_FIELDS if f in npz.files}
+    return validate_episode(path, episode)
 
 
 def episode_paths(directory: str) -> list[str]:
@@ -121,9 +139,13 @@ def read_meta(directory: str) -> dict:
     return meta
 
 
-def save_episode(path: str, episode: dict[str, np.ndarray]) -> None:
-    """Writes one episode (the fields of ``EPISODE_FIELDS``) as a compressed ``.npz``."""
-    missing = [f for f in EPISODE_FIELDS if f not in episode]
-    if missing:
-        raise ValueError(f"episode is missing field '{missing[0]}'")
-    np.savez_compressed(path, **{f: np.asarray(episode[f]) for f in EPISODE_FIELDS})
+def save_episode(path: str, episode: dict, compressed: bool = True) -> None:
+    """Validates one episode (``validate_episode``) and writes it to ``path`` (.npz) atomically:
+    a temporary file beside it, then ``os.replace``, so that a reader never sees half a file.
+
+    ``compressed`` trades writing time for disk space (zlib); both read back the same.
+    """
+    arrays = validate_episode(path, episode)
+    tmp = f"{path}.tmp.npz"
+    (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
+    os.replace(tmp, path)

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tfdp_jax.data.episode import save_episode
 from tfdp_jax.sim import expert
 from tfdp_jax.sim.env import Env, State
 
@@ -75,13 +76,6 @@ def default_batch_size() -> int:
     (``mjx.kinematics`` under ``vmap``) cost ~100x a single env's per env-step on the 2-core
     development machine while an unbatched 180-step episode ran in ~0.4 s."""
     return 1 if jax.default_backend() == "cpu" else 32
-
-
-def write_episode(path: str, arrays: dict) -> None:
-    """Writes ``arrays`` to ``path`` (.npz) atomically: a temporary file, then ``os.replace``."""
-    tmp = f"{path}.tmp.npz"
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
 
 
 def collect_demos(
@@ -141,7 +135,8 @@ def collect_demos(
                 camera_K=np.asarray(camera.K[i], np.float32),
                 camera_T_cw=np.asarray(camera.T_cw[i], np.float32),
             )
-            write_episode(os.path.join(out_dir, f"episode_{succeeded:03d}.npz"), arrays)
+            save_episode(os.path.join(out_dir, f"episode_{succeeded:03d}.npz"), arrays,
+                         compressed=False)
             reset_keys.append(np.asarray(episode_reset_key(keys[i])).tolist())
             succeeded += 1
         batch += 1
