@@ -110,11 +110,24 @@ def _write_mp4(path, frames):
             container.mux(packet)
 
 
-def _frames_table(episodes, first_index=0):
+def _png(image):
+    import av
+
+    codec = av.CodecContext.create("png", "w")
+    codec.width, codec.height, codec.pix_fmt = image.shape[1], image.shape[0], "rgb24"
+    packets = codec.encode(av.VideoFrame.from_ndarray(image, format="rgb24")) + codec.encode()
+    return b"".join(bytes(p) for p in packets)
+
+
+def _frames_table(episodes, first_index=0, image_cameras=()):
+    """The frames' parquet table; ``image_cameras`` are stored in it as PNG images."""
     import pyarrow as pa
 
     rows = [(e, k) for e in episodes for k in range(LENGTHS[e])]
+    images = {LEROBOT_KEYS[camera]: [{"bytes": _png(_source_frames(TRUTH[e]["pictures"][camera])[k]), "path": None}
+                                     for e, k in rows] for camera in image_cameras}
     return pa.table({
+        **images,
         "observation.state": pa.array([TRUTH[e]["state"][k].tolist() for e, k in rows], pa.list_(pa.float32(), 7)),
         "action": pa.array([TRUTH[e]["action"][k].tolist() for e, k in rows], pa.list_(pa.float32())),
         "timestamp": pa.array([k / FPS for _, k in rows], pa.float32()),
@@ -127,7 +140,7 @@ def _frames_table(episodes, first_index=0):
 LEROBOT_KEYS = {camera: f"observation.images.{camera}" for camera in CAMERAS}
 
 
-def _lerobot_info(version, data_path, video_path):
+def _lerobot_info(version, data_path, video_path, image_cameras=()):
     height, width = SIZE * ROWS, SIZE * COLS
     features = {
         "observation.state": {"dtype": "float32", "shape": [7], "names": None},
@@ -136,10 +149,11 @@ def _lerobot_info(version, data_path, video_path):
     }
     for camera, key in LEROBOT_KEYS.items():
         # one camera describes itself channels-first: the reader must follow the names
+        dtype = "image" if camera in image_cameras else "video"
         if camera == "side":
-            features[key] = {"dtype": "video", "shape": [3, height, width], "names": ["channels", "height", "width"]}
+            features[key] = {"dtype": dtype, "shape": [3, height, width], "names": ["channels", "height", "width"]}
         else:
-            features[key] = {"dtype": "video", "shape": [height, width, 3], "names": ["height", "width", "channels"]}
+            features[key] = {"dtype": dtype, "shape": [height, width, 3], "names": ["height", "width", "channels"]}
     return {"codebase_version": version, "fps": FPS, "features": features, "data_path": data_path,
             "video_path": video_path, "chunks_size": 1000, "total_episodes": len(LENGTHS)}
 
@@ -170,19 +184,24 @@ def write_lerobot_v3(root):
 
 
 def write_lerobot_v21(root):
-    """One parquet file and one video per camera for each episode."""
+    """One parquet file and one video per camera for each episode; the wrist camera's frames are
+    PNG images in the parquet files instead (dtype image)."""
     import pyarrow.parquet as pq
 
     info = _lerobot_info("v2.1", "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
-                         "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4")
+                         "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
+                         image_cameras=("wrist",))
     os.makedirs(root / "meta")
     os.makedirs(root / "data" / "chunk-000")
     (root / "meta" / "info.json").write_text(json.dumps(info))
     (root / "meta" / "episodes.jsonl").write_text("".join(
         json.dumps({"episode_index": e, "length": n}) + "\n" for e, n in enumerate(LENGTHS)))
     for e in range(len(LENGTHS)):
-        pq.write_table(_frames_table([e]), root / "data" / "chunk-000" / f"episode_{e:06d}.parquet")
+        pq.write_table(_frames_table([e], image_cameras=("wrist",)),
+                       root / "data" / "chunk-000" / f"episode_{e:06d}.parquet")
         for camera, key in LEROBOT_KEYS.items():
+            if camera == "wrist":
+                continue
             _write_mp4(str(root / "videos" / "chunk-000" / key / f"episode_{e:06d}.mp4"),
                        _source_frames(TRUTH[e]["pictures"][camera]))
     return str(root)
@@ -253,10 +272,11 @@ def imported(request, tmp_path_factory):
 
 def test_imported_episodes_hold_the_known_values(imported):
     name, out = imported
-    tolerance = VIDEO_TOLERANCE if name.startswith("lerobot") else 0
     for e, truth in enumerate(TRUTH):
         episode = read_episode(os.path.join(out, f"episode_{e:03d}.npz"))
         for camera in CAMERAS:
+            video = name.startswith("lerobot") and not (name == "lerobot_v21" and camera == "wrist")
+            tolerance = VIDEO_TOLERANCE if video else 0  # the PNGs are lossless
             assert episode[camera].shape == (LENGTHS[e], SIZE, SIZE, 3)
             error = np.abs(episode[camera].astype(int) - truth["pictures"][camera].astype(int))
             assert error.max() <= tolerance, (camera, error.max())
@@ -321,6 +341,10 @@ def test_column_specs():
     assert parse_columns("a[:2]", "--x") == (Columns("a", None, 2),)
     with pytest.raises(ValueError, match=r"--ee-pos: cannot read 'state\[0:3' of"):
         parse_columns("state[0:3", "--ee-pos")
+    with pytest.raises(ValueError, match=r"--ee-pos: cannot read 'state\[-\]'"):
+        parse_columns("state[-]", "--ee-pos")
+    with pytest.raises(ValueError, match=r"--action: empty selection in 'action\[\]'"):
+        parse_columns("action[]", "--action")
 
 
 # --- bad inputs ---------------------------------------------------------------------------------

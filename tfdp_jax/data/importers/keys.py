@@ -19,7 +19,7 @@ import re
 
 import numpy as np
 
-_TERM = re.compile(r"^\s*([^\[\],]+?)\s*(?:\[\s*(-?\d*)\s*(:)?\s*(-?\d*)\s*\])?\s*$")
+_TERM = re.compile(r"^\s*([^\[\],]+?)\s*(?:(\[)\s*(-?\d+)?\s*(:)?\s*(-?\d+)?\s*\])?\s*$")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,13 +66,14 @@ def parse_columns(spec: str, flag: str) -> tuple[Columns, ...]:
         if not match:
             raise ValueError(f"{flag}: cannot read {term.strip()!r} of {spec!r}; write KEY, "
                              "KEY[i] or KEY[a:b], e.g. 'observation.state[0:3]'")
-        key, start, colon, stop = match.groups()
-        if colon is None and start == "" and stop == "" and "[" in term:
-            raise ValueError(f"{flag}: empty selection in {term.strip()!r}")
-        if colon is None and start:
+        key, bracket, start, colon, stop = match.groups()
+        if bracket and colon is None:
+            if start is None:
+                raise ValueError(f"{flag}: empty selection in {term.strip()!r}")
             terms.append(Columns(key, int(start), single=True))
         else:
-            terms.append(Columns(key, int(start) if start else None, int(stop) if stop else None))
+            terms.append(Columns(key, None if start is None else int(start),
+                                 None if stop is None else int(stop)))
     return tuple(terms)
 
 

@@ -5,7 +5,8 @@ Both versions describe themselves in ``meta/info.json``: ``codebase_version``, `
 ["height", "width", "channels"] giving the meaning of its shape's axes), and the path templates
 ``data_path`` and ``video_path``. Per-frame values are parquet columns (a vector feature is a list
 column; columns ``episode_index``, ``frame_index`` and ``timestamp``, seconds from the episode's
-start, are always there); camera streams are MP4 files.
+start, are always there). A camera is dtype ``video`` (MP4 files, below) or ``image`` (a parquet
+column of encoded images, structs with the image file's ``bytes``).
 
 - v3.0: a parquet file holds many episodes' frames; ``meta/episodes/*/*.parquet`` has a row per
   episode with ``episode_index``, ``data/chunk_index``, ``data/file_index`` and, per camera
@@ -18,8 +19,7 @@ start, are always there); camera streams are MP4 files.
   episode_index (and video_key); frame k is at ``timestamp_k`` of its own video.
 
 Each requested frame must have a decoded frame within a quarter of a frame period
-(0.25 / fps) of its time. Cameras stored as images in the parquet files (dtype ``image``) are not
-read yet.
+(0.25 / fps) of its time.
 """
 
 from __future__ import annotations
@@ -32,7 +32,8 @@ import os
 import numpy as np
 
 from tfdp_jax.data.importers.source import SourceFormatError
-from tfdp_jax.data.importers.video import decode_frames
+from tfdp_jax.data.importers.resize import resize_image
+from tfdp_jax.data.importers.video import decode_frames, decode_image
 
 _TOLERANCE_FRAMES = 0.25
 
@@ -95,18 +96,16 @@ class LeRobotDataset:
         return self._table
 
     def feature(self, key: str, camera: bool) -> dict:
-        """``info.json``'s description of ``key``: a camera (dtype video) or a vector."""
+        """``info.json``'s description of ``key``: a camera (dtype video or image) or a vector."""
         feature = self.features.get(key)
-        kind = "camera (dtype video)" if camera else "per-frame vector"
+        kind = "camera (dtype video or image)" if camera else "per-frame vector"
         if feature is None:
             raise SourceFormatError(f"{self.info_path}: feature '{key}' is missing; there are "
                                     f"{', '.join(sorted(self.features))}")
         dtype = feature.get("dtype")
-        if camera and dtype != "video":
-            hint = (" (cameras stored as images in parquet are not read yet: re-encode them as "
-                    "video)" if dtype == "image" else "")
+        if camera and dtype not in ("video", "image"):
             raise SourceFormatError(f"{self.info_path}: feature '{key}' must be a {kind}, its "
-                                    f"dtype is {dtype!r}{hint}")
+                                    f"dtype is {dtype!r}")
         if not camera and dtype in ("video", "image", "string"):
             raise SourceFormatError(f"{self.info_path}: feature '{key}' must be a {kind}, its "
                                     f"dtype is {dtype!r}")
@@ -123,6 +122,7 @@ class LeRobotEpisode:
         self.dataset, self.row = dataset, row
         self.index = int(row["episode_index"])
         self.where = f"{dataset.root} episode {self.index}"
+        self._frames = None
 
     def _template_fields(self, prefix: str) -> dict:
         row = self.row
@@ -135,8 +135,11 @@ class LeRobotEpisode:
         return dict(episode_chunk=row["episode_chunk"], episode_index=self.index)
 
     def _frames_table(self):
+        """(the data file, this episode's rows of it in frame order), read once."""
         import pyarrow.compute as pc
 
+        if self._frames is not None:
+            return self._frames
         path = os.path.join(self.dataset.root,
                             self.dataset.info["data_path"].format(**self._template_fields("data")))
         table = self.dataset.table(path)
@@ -146,7 +149,8 @@ class LeRobotEpisode:
         mine = table.filter(pc.equal(table["episode_index"], self.index)).sort_by("frame_index")
         if mine.num_rows == 0:
             raise SourceFormatError(f"{path}: holds no frame of episode {self.index}")
-        return path, mine
+        self._frames = path, mine
+        return self._frames
 
     def vector(self, key: str) -> np.ndarray:
         import pyarrow as pa
@@ -157,8 +161,7 @@ class LeRobotEpisode:
             raise SourceFormatError(f"{path}: column '{key}' is missing")
         column = table[key].combine_chunks()
         if pa.types.is_list(column.type) or pa.types.is_fixed_size_list(column.type) or pa.types.is_large_list(column.type):
-            values = column.flatten().to_numpy(zero_copy_only=False)
-            values = values.reshape(len(column), -1) if len(column) else values.reshape(0, 0)
+            values = column.flatten().to_numpy(zero_copy_only=False).reshape(len(column), -1)
         else:
             values = column.to_numpy(zero_copy_only=False)[:, None]
         width = math.prod(feature.get("shape", [values.shape[1]]))
@@ -179,6 +182,8 @@ class LeRobotEpisode:
 
     def frames(self, key: str, height: int, width: int) -> np.ndarray:
         size = self.frame_size(key)
+        if self.dataset.features[key]["dtype"] == "image":
+            return self._parquet_images(key, size, height, width)
         template = self.dataset.info.get("video_path")
         if template is None:
             raise SourceFormatError(f"{self.dataset.info_path}: field 'video_path' is missing")
@@ -197,3 +202,19 @@ class LeRobotEpisode:
             raise SourceFormatError(f"{path}: missing (the video of '{key}' for episode {self.index})")
         return decode_frames(path, times, _TOLERANCE_FRAMES / self.dataset.fps, height, width,
                              expect_size=size)
+
+    def _parquet_images(self, key: str, size: tuple[int, int], height: int, width: int) -> np.ndarray:
+        path, table = self._frames_table()
+        if key not in table.column_names:
+            raise SourceFormatError(f"{path}: column '{key}' is missing")
+        frames = []
+        for k, value in enumerate(table[key].to_pylist()):
+            where = f"{path}: column '{key}', frame {k} of episode {self.index}"
+            if not isinstance(value, dict) or not value.get("bytes"):
+                raise SourceFormatError(f"{where} must hold the encoded image's bytes")
+            image = decode_image(value["bytes"], where)
+            if (image.shape[1], image.shape[0]) != size:
+                raise SourceFormatError(f"{where} is {image.shape[1]} x {image.shape[0]} pixels but "
+                                        f"meta/info.json says {size[0]} x {size[1]}")
+            frames.append(resize_image(image, height, width))
+        return np.stack(frames)

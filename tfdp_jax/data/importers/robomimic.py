@@ -41,14 +41,9 @@ def read_robomimic(path: str) -> list[ArrayEpisode]:
         group = handle["data"][name]
         keys = []
         group.visit(lambda k, keys=keys, group=group: keys.append(k) if isinstance(group[k], h5py.Dataset) else None)
-        lengths = {group[k].shape[0] for k in keys if group[k].shape}
-        if len(lengths) != 1:
-            raise SourceFormatError(f"{path}: the datasets of data/{name} must share their first "
-                                    f"dimension (frames), got lengths {sorted(lengths)}")
 
         def lookup(key, group=group, keys=keys):
             return group[key] if key in keys else None
 
-        episodes.append(ArrayEpisode(f"{path} data/{name}", lookup, lambda keys=keys: keys,
-                                     0, lengths.pop()))
+        episodes.append(ArrayEpisode(f"{path} data/{name}", lookup, lambda keys=keys: keys))
     return episodes

@@ -47,11 +47,12 @@ class ArrayEpisode:
       where: the file and episode, for errors.
       lookup: key -> an array-like with time first (numpy, zarr, h5py), or None.
       keys: the keys there are, listed in an error about a missing one.
-      start, stop: this episode's frames along the arrays' first axis.
+      start, stop: this episode's frames along the arrays' first axis (stop None: to the end
+        of each array; the importer checks that the fields agree in length).
     """
 
     def __init__(self, where: str, lookup: Callable[[str], object], keys: Callable[[], list[str]],
-                 start: int, stop: int):
+                 start: int = 0, stop: int | None = None):
         self.where, self._lookup, self._keys = where, lookup, keys
         self.start, self.stop = start, stop
 
@@ -60,8 +61,9 @@ class ArrayEpisode:
         if array is None:
             raise SourceFormatError(f"{self.where}: key '{key}' is missing; there are "
                                     f"{', '.join(sorted(self._keys()))}")
-        if len(array.shape) < 1 or array.shape[0] < self.stop:
-            raise SourceFormatError(f"{self.where}: key '{key}' must have at least {self.stop} "
+        frames = self.start + 1 if self.stop is None else self.stop
+        if len(array.shape) < 1 or array.shape[0] < frames:
+            raise SourceFormatError(f"{self.where}: key '{key}' must have at least {frames} "
                                     f"frames along its first axis, got shape {tuple(array.shape)}")
         return array
 

@@ -1,4 +1,4 @@
-"""The frames of an MP4 (or any container FFmpeg reads) at given times, decoded with PyAV.
+"""Camera frames decoded with PyAV (FFmpeg): an MP4's frames at given times, or one encoded image.
 
 A frame's time is its presentation timestamp times the stream's time base (seconds). For each
 requested time the decoder returns the frame nearest to it, which must lie within ``tolerance``
@@ -7,6 +7,8 @@ episode in the middle of a long video costs only its own frames (plus a group of
 """
 
 from __future__ import annotations
+
+import io
 
 import numpy as np
 
@@ -59,3 +61,14 @@ def decode_frames(path: str, times: np.ndarray, tolerance: float, height: int, w
         raise SourceFormatError(f"{path}: no frame within {tolerance:.4f} s of {times[k]:.4f} s "
                                 f"(the nearest is at {kept_times[nearest[k]]:.4f} s)")
     return np.stack([kept[i] for i in nearest])
+
+
+def decode_image(data: bytes, where: str) -> np.ndarray:
+    """uint8[H, W, 3]: one encoded image (PNG, JPEG, ...; FFmpeg probes the format) as RGB."""
+    import av
+
+    try:
+        with av.open(io.BytesIO(data)) as container:
+            return next(container.decode(video=0)).to_ndarray(format="rgb24")
+    except (av.error.FFmpegError, StopIteration) as e:
+        raise SourceFormatError(f"{where}: cannot decode the image ({e})") from None
