@@ -31,8 +31,8 @@ import os
 
 import numpy as np
 
-from tfdp_jax.data.importers.source import SourceFormatError
 from tfdp_jax.data.importers.resize import resize_image
+from tfdp_jax.data.importers.source import SourceFormatError
 from tfdp_jax.data.importers.video import decode_frames, decode_image
 
 _TOLERANCE_FRAMES = 0.25

@@ -39,11 +39,15 @@ def read_robomimic(path: str) -> list[ArrayEpisode]:
     episodes = []
     for _, name in demos:
         group = handle["data"][name]
-        keys = []
-        group.visit(lambda k, keys=keys, group=group: keys.append(k) if isinstance(group[k], h5py.Dataset) else None)
 
-        def lookup(key, group=group, keys=keys):
-            return group[key] if key in keys else None
+        def lookup(key, group=group):
+            node = group.get(key)
+            return node if isinstance(node, h5py.Dataset) else None
 
-        episodes.append(ArrayEpisode(f"{path} data/{name}", lookup, lambda keys=keys: keys))
+        def keys(group=group):
+            found = []
+            group.visititems(lambda k, node: found.append(k) if isinstance(node, h5py.Dataset) else None)
+            return found
+
+        episodes.append(ArrayEpisode(f"{path} data/{name}", lookup, keys))
     return episodes
