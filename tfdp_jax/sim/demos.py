@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tfdp_jax.data.episode import save_episode
 from tfdp_jax.sim import expert
 from tfdp_jax.sim.env import Env, State
 
@@ -87,13 +88,6 @@ def default_batch_size() -> int:
     return 1 if jax.default_backend() == "cpu" else 32
 
 
-def write_episode(path: str, arrays: dict) -> None:
-    """Writes ``arrays`` to ``path`` (.npz) atomically: a temporary file, then ``os.replace``."""
-    tmp = f"{path}.tmp.npz"
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
-
-
 def collect_demos(
     task: str,
     episodes: int,
@@ -151,7 +145,8 @@ def collect_demos(
                 camera_K=np.asarray(camera.K[i], np.float32),
                 camera_T_cw=np.asarray(camera.T_cw[i], np.float32),
             )
-            write_episode(os.path.join(out_dir, f"episode_{succeeded:03d}.npz"), arrays)
+            save_episode(os.path.join(out_dir, f"episode_{succeeded:03d}.npz"), arrays,
+                         compressed=False)
             reset_keys.append(np.asarray(episode_reset_key(keys[i])).tolist())
             succeeded += 1
         batch += 1
