@@ -21,28 +21,12 @@ import sys
 import time
 from typing import Callable, Sequence
 
+from experiments.cli import parse_seeds, renamed
 from experiments.progress import ProgressBar
 from tfdp_jax.diffusion import KINDS
 from tfdp_jax.sim.tasks import TASKS
 
 RESULTS, TRAJECTORIES = "results.json", "trajectories.png"
-
-
-def parse_seeds(text: str) -> list[int]:
-    """'0-23' -> [0, ..., 23]; '1,5,7' -> [1, 5, 7]; '0-3,8' -> [0, 1, 2, 3, 8]."""
-    seeds = []
-    for part in text.split(","):
-        part = part.strip()
-        low, dash, high = part.partition("-")
-        try:
-            seeds.extend(range(int(low), int(high) + 1) if dash else [int(part)])
-        except ValueError:
-            raise ValueError(f"seeds must look like '0-23' or '1,5,7', got {text!r}") from None
-        if dash and int(high) < int(low):
-            raise ValueError(f"seed range {part!r} is empty (high < low)")
-    if len(set(seeds)) != len(seeds):
-        raise ValueError(f"seeds must not repeat, got {text!r}")
-    return seeds
 
 
 def with_sampler(policy, sampler: str | None, steps: int | None):
@@ -124,7 +108,11 @@ class PolicyEvaluator:
         results.update(provenance, sampler_rng_seed=self.sampler_rng_seed, files={})
         os.makedirs(out_dir, exist_ok=True)
         results["files"]["results"] = os.path.join(out_dir, RESULTS)
-        _write_json(results, results["files"]["results"])
+        try:
+            _write_json(results, results["files"]["results"])
+        except OSError as error:  # the numbers still reach the user
+            raise OSError(error.errno, f"could not write {results['files']['results']} "
+                          f"({error.strerror}); the results were: {summary_line(results)}") from error
         title = (f"{self.task} · {config.variant} · {config.sampler}: "
                  f"{sum(results['success'])}/{len(results['success'])} successes")
         figures = {"trajectories": lambda: plot_trajectories(
@@ -162,14 +150,14 @@ def demo_reset_keys(data_dir: str, episodes: Sequence[int]):
         raise ValueError(f"{data_dir}/meta.json: field 'reset_keys' is missing (only simulated "
                          "demonstrations collected by experiments.collect record their scenes)")
     if any(not 0 <= e < len(keys) for e in episodes):
-        raise ValueError(f"--seeds index the demonstrations of {data_dir}: 0-{len(keys) - 1}, "
+        raise ValueError(f"--eval-seeds index the demonstrations of {data_dir}: 0-{len(keys) - 1}, "
                          f"got {list(episodes)}")
     return np.asarray([keys[e] for e in episodes], np.uint32)
 
 
 def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | None = None,
                    steps: int | None = None, out_dir: str | None = None, video: bool = False,
-                   progress: Callable[[str], None] | None = None, *, task: str = "keyboard",
+                   progress: Callable[[str], None] | None = None, *, task: str | None = None,
                    max_steps: int | None = None, sampler_rng_seed: int = 0,
                    show_bar: bool = False, demos: str | None = None) -> dict:
     """Evaluates the latest checkpoint of a run folder on ``seeds``; returns the results dict.
@@ -181,7 +169,8 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
       out_dir: where the files go (default: ``<checkpoint_dir>/eval_<sampler>[_<steps>]``).
       video: also write a GIF of the first seed with its trace views.
       progress: called with a short message before and after each phase.
-      task: the sim task (a name of ``tfdp_jax.sim.TASKS``).
+      task: the sim task (a name of ``tfdp_jax.sim.TASKS``; default: the one the run recorded
+        in ``training_data.json``, else keyboard); another than the recorded one is an error.
       max_steps: shorten the episodes (default: the task's time limit).
       sampler_rng_seed: the root of the sampler's noise.
       show_bar: draw a progress bar (episode-steps done, rate, ETA) on stderr while it runs.
@@ -192,22 +181,32 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
     Returns:
       ``tfdp_jax.eval.summary`` plus checkpoint, checkpoint_step (and demos) and the files written.
     """
-    from tfdp_jax.training import load_trained_policy
+    from tfdp_jax.training import load_trained_policy, read_run_files, recorded_task, run_lock
 
+    read_run_files(checkpoint_dir)  # a folder that is not a run fails here, naming the file
+    trained_on = recorded_task(checkpoint_dir)
+    if task is None:
+        task = trained_on or "keyboard"
+    elif trained_on is not None and task != trained_on:
+        raise ValueError(f"{checkpoint_dir}: the run was trained on task {trained_on!r} "
+                         f"(training_data.json), not {task!r}")
+    if task not in TASKS:
+        raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
     reset_keys = demo_reset_keys(demos, seeds) if demos else None
 
     report = progress or (lambda message: None)
     report(f"loading {checkpoint_dir}")
-    policy, params, checkpoint_step = load_trained_policy(checkpoint_dir)
+    policy, params, checkpoint_step = load_trained_policy(checkpoint_dir, report=report)
     policy = with_sampler(policy, sampler, steps)
     out_dir = out_dir or os.path.join(
         checkpoint_dir, f"eval_{policy.config.sampler}" + (f"_{steps}" if steps else ""))
-    evaluator = PolicyEvaluator(policy, seeds, task=task, max_steps=max_steps,
-                                sampler_rng_seed=sampler_rng_seed, video=video, progress=report,
-                                show_bar=show_bar, reset_keys=reset_keys)
-    provenance = {"demos": demos} if demos else {}
-    return evaluator(params, out_dir, checkpoint=checkpoint_dir, checkpoint_step=checkpoint_step,
-                     **provenance)
+    with run_lock(out_dir):
+        evaluator = PolicyEvaluator(policy, seeds, task=task, max_steps=max_steps,
+                                    sampler_rng_seed=sampler_rng_seed, video=video, progress=report,
+                                    show_bar=show_bar, reset_keys=reset_keys)
+        provenance = {"demos": demos} if demos else {}
+        return evaluator(params, out_dir, checkpoint=checkpoint_dir,
+                         checkpoint_step=checkpoint_step, **provenance)
 
 
 def summary_line(results: dict) -> str:
@@ -222,31 +221,44 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--checkpoint", required=True, help="training run folder")
-    parser.add_argument("--seeds", default="0-11", help="'0-23' or '1,5,7'")
+    parser.add_argument("--eval-seeds", default="12", help="'12' (seeds 0-11), '0-23' or '1,5,7'")
     parser.add_argument("--sampler", default=None, choices=KINDS, help="default: the trained one")
-    parser.add_argument("--steps", type=int, default=None, help="sampling steps (default: the sampler's)")
-    parser.add_argument("--task", default="keyboard", choices=sorted(TASKS))
+    parser.add_argument("--sample-steps", type=int, default=None,
+                        help="sampling steps (default: the sampler's: all K diffusion steps for "
+                             "ddpm, 10 for ddim and flow)")
+    parser.add_argument("--task", default=None, choices=sorted(TASKS),
+                        help="default: the run's own (training_data.json), else keyboard")
     parser.add_argument("--max-steps", type=int, default=None, help="episode length (default: the task's)")
     parser.add_argument("--video", action="store_true", help="write a GIF of the first seed")
     parser.add_argument("--out", default=None, help="output folder (default: CHECKPOINT/eval_<sampler>)")
     parser.add_argument("--sampler-seed", type=int, default=0)
     parser.add_argument("--demos", default=None,
                         help="start from the scenes of these simulated demonstrations "
-                             "(--seeds then index its episodes)")
+                             "(--eval-seeds then index its episodes)")
+    renamed(parser, steps="--sample-steps (sampling steps)",
+            seeds="--eval-seeds ('12' is seeds 0-11, '0-23' a range, '1,5,7' a list)")
     return parser
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        seeds = parse_seeds(args.seeds)
-        results = run_evaluation(args.checkpoint, seeds, args.sampler, args.steps, args.out, args.video,
+        seeds = parse_seeds(args.eval_seeds)
+        results = run_evaluation(args.checkpoint, seeds, args.sampler, args.sample_steps, args.out,
+                                 args.video,
                                  progress=lambda message: print(message, file=sys.stderr, flush=True),
                                  task=args.task, max_steps=args.max_steps,
                                  sampler_rng_seed=args.sampler_seed, show_bar=True, demos=args.demos)
+    except KeyboardInterrupt:
+        print("interrupted: the evaluation stopped before its results; nothing was written",
+              file=sys.stderr)
+        return 130
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
     print(f"compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s "
           f"({len(results['seeds'])} seeds x {results['max_steps']} steps)")
     print(summary_line(results))

@@ -39,7 +39,7 @@ overfit() {
     python -m experiments.train --data data/keyboard_64px_overfit2 --preset quick --variant tfdp \
       --epochs 1500 --batch-size 64 --learning-rate 1e-3 --log-every 200 --checkpoint-every 1000000 \
       --out $run > runs/overfit2_gpu.log 2>&1 &&
-    python -m experiments.evaluate --checkpoint $run --demos data/keyboard_64px_overfit2 --seeds 0-1 \
+    python -m experiments.evaluate --checkpoint $run --demos data/keyboard_64px_overfit2 --eval-seeds 0-1 \
       --out $run/eval_demos >> runs/overfit2_gpu.log 2>&1
 }
 

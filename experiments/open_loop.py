@@ -26,7 +26,8 @@ import time
 import jax
 import numpy as np
 
-from experiments.evaluate import parse_seeds, with_sampler
+from experiments.cli import parse_seeds
+from experiments.evaluate import with_sampler
 from experiments.progress import ProgressBar
 from tfdp_jax.diffusion import KINDS
 
@@ -215,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint", required=True, help="training run folder")
     parser.add_argument("--data", default=None,
                         help="demonstrations to compare with (default: the run's training data)")
-    parser.add_argument("--episodes", default=None, help="'0-3,8': episodes of --data in file order "
+    parser.add_argument("--episodes", default=None, help="'3' (episodes 0-2), '0-3,8': episodes of --data in file order "
                         "(default: all)")
     parser.add_argument("--sampler", default=None, choices=KINDS, help="default: the trained one")
     parser.add_argument("--sample-steps", type=int, default=None,

@@ -4,8 +4,8 @@ For each variant it runs the keyboard job of ``experiments.train --task`` (demon
 collected once and shared), evaluates every variant on the same seeds, and writes into ``--out``
 ``table.md`` (success per variant and where each failure happened, like the paper's Table I) and
 ``replicate.json`` (the per-variant results behind it). A variant whose run folder already holds
-the results of the same seeds is not trained again, so an interrupted replicate continues where it
-stopped when run again. Flags it does not know are passed to every variant's
+the results of the same seeds is not trained again, and an interrupted one resumes from its last
+checkpoint, so an interrupted replicate continues where it stopped when run again. Flags it does not know are passed to every variant's
 ``experiments.train`` (e.g. ``--epochs 150 --dtype bfloat16 --batch-size 256``), so that all
 variants share one recipe.
 """
@@ -18,6 +18,9 @@ import os
 import sys
 
 from experiments import train
+from experiments.cli import parse_seeds, renamed
+from tfdp_jax.diffusion import KINDS
+from tfdp_jax.policy import PRESETS as POLICY_PRESETS
 from tfdp_jax.policy import VARIANTS
 from tfdp_jax.sim.tasks import TASKS
 
@@ -65,19 +68,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--task", default="keyboard", choices=sorted(TASKS))
     parser.add_argument("--variants", default="dp,tfdp",
                         help=f"comma-separated, from {','.join(VARIANTS)}")
-    parser.add_argument("--seeds", type=int, default=24, help="evaluation trials per variant")
-    parser.add_argument("--preset", default=None,
+    parser.add_argument("--eval-seeds", default="24",
+                        help="evaluation trials of every variant: '24' (seeds 0-23), '0-23' or '1,5,7'")
+    parser.add_argument("--preset", default=None, choices=sorted(POLICY_PRESETS),
                         help="policy / training preset (default: experiments.train's, by backend)")
-    parser.add_argument("--sampler", default=None, choices=("ddpm", "ddim", "flow"))
-    parser.add_argument("--steps", type=int, default=None, help="training steps (default: the preset's)")
-    parser.add_argument("--seed", type=int, default=0, help="training seed")
+    parser.add_argument("--sampler", default=None, choices=KINDS,
+                        help="generative core (default: the preset's)")
+    parser.add_argument("--train-steps", type=int, default=None,
+                        help="optimiser steps (default: the preset's)")
+    parser.add_argument("--seed", type=int, default=0, help="the training seed")
     parser.add_argument("--data-root", default="data", help="where demonstrations are cached")
     parser.add_argument("--out", default=None, help="default: runs/replicate_<task>_<preset>")
+    renamed(parser, steps="--train-steps (optimiser steps)",
+            seeds="--eval-seeds ('24' is seeds 0-23, as in experiments.train and evaluate)")
     return parser
 
 
 def main(argv=None) -> int:
-    args, train_flags = build_parser().parse_known_args(argv)
+    parser = build_parser()
+    args, train_flags = parser.parse_known_args(argv)
     args.preset = args.preset or train.default_preset()
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     unknown = [v for v in variants if v not in VARIANTS]
@@ -85,19 +94,24 @@ def main(argv=None) -> int:
         print(f"error: --variants must be a comma-separated subset of {VARIANTS}, got {args.variants!r}",
               file=sys.stderr)
         return 2
+    try:
+        seeds = parse_seeds(args.eval_seeds)
+    except ValueError as error:
+        print(f"error: --eval-seeds: {error}", file=sys.stderr)
+        return 2
     out = args.out or os.path.join("runs", f"replicate_{args.task}_{args.preset}")
     os.makedirs(out, exist_ok=True)
     rows = {}
     for variant in variants:
         flags = ["--task", args.task, "--variant", variant, "--preset", args.preset,
-                 "--eval-seeds", f"0-{args.seeds - 1}", "--seed", str(args.seed),
-                 "--data-root", args.data_root, "--out", os.path.join(out, variant)]
+                 "--eval-seeds", args.eval_seeds, "--seed", str(args.seed),
+                 "--data-root", args.data_root, "--out", os.path.join(out, variant), "--resume"]
         if args.sampler:
             flags += ["--sampler", args.sampler]
-        if args.steps:
-            flags += ["--steps", str(args.steps)]
+        if args.train_steps:
+            flags += ["--train-steps", str(args.train_steps)]
         flags += train_flags
-        results = finished_results(os.path.join(out, variant), list(range(args.seeds)))
+        results = finished_results(os.path.join(out, variant), seeds)
         if results is not None:
             print(f"== {variant}: reusing {os.path.join(out, variant, 'results.json')}", file=sys.stderr)
         else:

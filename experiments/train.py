@@ -28,19 +28,30 @@ import sys
 
 import jax
 
-from experiments.evaluate import parse_seeds, run_evaluation, summary_line
+from experiments.cli import by_preset, parse_seeds, renamed
+from experiments.evaluate import run_evaluation, summary_line
 from experiments.progress import ProgressBar
 from tfdp_jax.data import load_dataset
-from tfdp_jax.policy import PRESETS as POLICY_PRESETS
+from tfdp_jax.data.episode import read_meta
+from tfdp_jax.diffusion import KINDS
 from tfdp_jax.policy import VARIANTS
+from tfdp_jax.policy import PRESETS as POLICY_PRESETS
+from tfdp_jax.policy.config import DTYPES
 from tfdp_jax.sim.tasks import TASKS
 from tfdp_jax.training import PRESETS as TRAIN_PRESETS
-from tfdp_jax.training import NonFiniteLossError, record_training_data, train
+from tfdp_jax.training import (CheckpointWriteError, NonFiniteLossError, record_training_data,
+                               recorded_training_data, run_lock, train)
 
-SMOKE_EPISODES, SMOKE_EVAL_SEEDS = 1, "0"
+SMOKE_EPISODES, SMOKE_EVAL_SEEDS = 1, "1"
 
 
 def build_parser() -> argparse.ArgumentParser:
+    def preset(value) -> str:
+        return f"the preset's: {by_preset(POLICY_PRESETS, value)}"
+
+    def train_preset(value) -> str:
+        return f"the preset's: {by_preset(TRAIN_PRESETS, value)}"
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     source = parser.add_mutually_exclusive_group(required=True)
@@ -48,28 +59,36 @@ def build_parser() -> argparse.ArgumentParser:
     source.add_argument("--task", choices=sorted(TASKS),
                         help="collect demonstrations of this sim task (if not cached), train, evaluate")
     parser.add_argument("--variant", default="tfdp", choices=VARIANTS)
-    parser.add_argument("--sampler", default=None, choices=("ddpm", "ddim", "flow"),
-                        help="generative core (default: the preset's, ddpm)")
+    parser.add_argument("--sampler", default=None, choices=KINDS,
+                        help=f"generative core (default: {preset(lambda p: p.sampler)})")
     parser.add_argument("--preset", default=None, choices=sorted(POLICY_PRESETS),
                         help="network and optimisation sizes (default: 'paper' on an accelerator, "
                              "'quick' on a CPU)")
     parser.add_argument("--devices", type=int, default=None, help="devices to split the batch over (default: all)")
     length = parser.add_mutually_exclusive_group()
-    length.add_argument("--steps", type=int, default=None, help="optimiser steps (default: the preset's)")
+    length.add_argument("--train-steps", type=int, default=None,
+                        help=f"optimiser steps (default: {train_preset(lambda c: c.num_steps)})")
     length.add_argument("--epochs", type=float, default=None,
-                        help="passes over the training frames instead of --steps")
-    parser.add_argument("--batch-size", type=int, default=None, help="global batch (default: the preset's)")
-    parser.add_argument("--learning-rate", type=float, default=None, help="peak AdamW rate (default: the preset's)")
-    parser.add_argument("--dtype", default=None, choices=("float32", "bfloat16"),
-                        help="computation dtype; parameters stay float32 (default: the preset's)")
-    recipe = parser.add_argument_group("policy settings (default: the preset's)")
-    recipe.add_argument("--crop-fraction", type=float, default=None, help="random / centre crop kept")
-    recipe.add_argument("--n-action-steps", type=int, default=None, help="actions executed per prediction")
+                        help="passes over the training frames instead of --train-steps")
+    parser.add_argument("--batch-size", type=int, default=None,
+                        help=f"global batch (default: {train_preset(lambda c: c.batch_size)})")
+    parser.add_argument("--learning-rate", type=float, default=None,
+                        help=f"peak AdamW rate (default: {train_preset(lambda c: c.learning_rate)})")
+    parser.add_argument("--dtype", default=None, choices=tuple(DTYPES),
+                        help=f"computation dtype; parameters stay float32 (default: {preset(lambda p: p.dtype)})")
+    recipe = parser.add_argument_group("policy settings")
+    recipe.add_argument("--crop-fraction", type=float, default=None,
+                        help=f"random / centre crop kept (default: {preset(lambda p: p.crop_fraction)})")
+    recipe.add_argument("--n-action-steps", type=int, default=None,
+                        help=f"actions executed per prediction (default: {preset(lambda p: p.n_action_steps)})")
     recipe.add_argument("--field-floor", type=float, default=None,
-                        help="ambient fraction of the focused global view away from the trace")
-    parser.add_argument("--log-every", type=int, default=None, help="steps between reports")
-    parser.add_argument("--checkpoint-every", type=int, default=None, help="steps between checkpoints")
-    parser.add_argument("--seed", type=int, default=0)
+                        help="ambient fraction of the focused global view away from the trace "
+                             f"(default: {preset(lambda p: p.rendering.focus_floor)})")
+    parser.add_argument("--log-every", type=int, default=None,
+                        help=f"steps between reports (default: {train_preset(lambda c: c.log_every)})")
+    parser.add_argument("--checkpoint-every", type=int, default=None,
+                        help=f"steps between checkpoints (default: {train_preset(lambda c: c.checkpoint_every)})")
+    parser.add_argument("--seed", type=int, default=0, help="the training seed")
     parser.add_argument("--out", default=None,
                         help="run folder (default: runs/[<task>_]<variant>_<sampler>_seed<S>)")
     parser.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
@@ -77,18 +96,22 @@ def build_parser() -> argparse.ArgumentParser:
     task.add_argument("--episodes", type=int, default=None,
                       help="demonstrations to collect (default: the paper's for the task; "
                            f"{SMOKE_EPISODES} with --preset smoke)")
-    task.add_argument("--image-size", type=int, default=None, help="camera images (default: the preset's)")
+    task.add_argument("--image-size", type=int, default=None,
+                      help=f"camera images (default: {preset(lambda p: p.image_size)})")
     task.add_argument("--data-root", default="data", help="where collected demonstrations are cached")
     task.add_argument("--eval-seeds", default=None,
-                      help=f"closed-loop trials, '0-11' (default: the paper's 12; {SMOKE_EVAL_SEEDS} "
-                           "with --preset smoke); 'none' skips evaluation")
-    task.add_argument("--eval-sampler", default=None, choices=("ddpm", "ddim", "flow"),
+                      help=f"closed-loop trials, '12' or '0-11' (default: the paper's 12; "
+                           f"{SMOKE_EVAL_SEEDS} with --preset smoke); 'none' skips evaluation")
+    task.add_argument("--eval-sampler", default=None, choices=KINDS,
                       help="evaluate with this sampler (default: the trained one)")
-    task.add_argument("--eval-sample-steps", type=int, default=None,
-                      help="sampling steps of the evaluation (default: the sampler's)")
+    task.add_argument("--sample-steps", type=int, default=None,
+                      help="sampling steps of the evaluation (default: the sampler's: all K "
+                           "diffusion steps for ddpm, 10 for ddim and flow)")
     task.add_argument("--eval-epochs", default=None,
                       help="a learning curve: also evaluate at these epochs, e.g. '50,100' "
                            "(written to curve.json as each is done)")
+    renamed(parser, steps="--train-steps (optimiser steps)",
+            eval_sample_steps="--sample-steps (the evaluation's sampling steps)")
     return parser
 
 
@@ -120,8 +143,8 @@ def build_configs(args: argparse.Namespace):
         sampler=args.sampler, dtype=args.dtype, crop_fraction=args.crop_fraction,
         n_action_steps=args.n_action_steps))
     config = TRAIN_PRESETS[args.preset]
-    if args.steps is not None:
-        config = dataclasses.replace(config, num_steps=args.steps, epochs=None)
+    if args.train_steps is not None:
+        config = dataclasses.replace(config, num_steps=args.train_steps, epochs=None)
     config = dataclasses.replace(config, seed=args.seed, **_given(
         epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.learning_rate,
         log_every=args.log_every, checkpoint_every=args.checkpoint_every))
@@ -135,12 +158,15 @@ def run_training(args: argparse.Namespace, data_dir: str, evaluation=None):
     steps of ``--eval-epochs`` and after the last step.
     """
     policy_config, config = build_configs(args)
-    prefix = f"{args.task}_" if args.task else ""
-    out = args.out or os.path.join(
-        "runs", f"{prefix}{policy_config.variant}_{policy_config.sampler}_seed{config.seed}")
+    out = run_folder(args)
+    if args.resume:
+        recorded = recorded_training_data(out)
+        if recorded is not None and recorded != os.path.abspath(data_dir):
+            raise ValueError(f"{out}: --resume continues a run trained on {recorded}, not on "
+                             f"{os.path.abspath(data_dir)} (training_data.json)")
     devices = jax.local_devices()[:args.devices] if args.devices else jax.local_devices()
     print(f"loading {data_dir}", file=sys.stderr)
-    dataset = load_dataset(data_dir, policy_config.rendering)
+    dataset = load_dataset(data_dir, policy_config.rendering, min_frames=policy_config.obs_steps)
     config = config.for_frames(dataset.num_frames)
     per_epoch = config.steps_per_epoch(dataset.num_frames)
     print(f"{dataset.num_frames} frames of {dataset.num_episodes} episodes, images "
@@ -162,7 +188,7 @@ def run_training(args: argparse.Namespace, data_dir: str, evaluation=None):
         evaluation(snapshots[step], policy, state, out, step == config.num_steps)
 
     os.makedirs(out, exist_ok=True)
-    record_training_data(out, data_dir)
+    record_training_data(out, data_dir, read_meta(data_dir).get("task"))
     bar = ProgressBar(config.num_steps)
     with open(os.path.join(out, "metrics.jsonl"), "a" if args.resume else "w") as metrics:
         def progress(record):
@@ -176,6 +202,15 @@ def run_training(args: argparse.Namespace, data_dir: str, evaluation=None):
         finally:
             bar.close()
     return policy, state, history, out
+
+
+def run_folder(args: argparse.Namespace) -> str:
+    """``--out``, or runs/[<task>_]<variant>_<sampler>_seed<S>."""
+    if args.out:
+        return args.out
+    prefix = f"{args.task}_" if args.task else ""
+    sampler = args.sampler or POLICY_PRESETS[args.preset].sampler
+    return os.path.join("runs", f"{prefix}{args.variant}_{sampler}_seed{args.seed}")
 
 
 def curve_epochs(args: argparse.Namespace) -> list[float]:
@@ -265,7 +300,7 @@ class SnapshotEvaluation:
         from experiments.evaluate import PolicyEvaluator, with_sampler
 
         if self.evaluator is None:
-            policy = with_sampler(policy, self.args.eval_sampler, self.args.eval_sample_steps)
+            policy = with_sampler(policy, self.args.eval_sampler, self.args.sample_steps)
             self.evaluator = PolicyEvaluator(
                 policy, self.seeds, task=self.args.task, show_bar=True,
                 progress=lambda message: print(message, file=sys.stderr, flush=True))
@@ -285,6 +320,15 @@ class SnapshotEvaluation:
 def run(args: argparse.Namespace) -> tuple[int, dict | None]:
     """The job of ``args``: (exit code, the evaluation's results or None)."""
     try:
+        with run_lock(run_folder(args)):  # taken first: a busy or read-only --out fails at once
+            return _run(args)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2, None
+
+
+def _run(args: argparse.Namespace) -> tuple[int, dict | None]:
+    try:
         seeds = evaluation_seeds(args)
         if curve_epochs(args) and seeds is None:  # checked before collection and training
             raise ValueError("--eval-epochs needs an evaluation: --task, and --eval-seeds not 'none'")
@@ -292,10 +336,15 @@ def run(args: argparse.Namespace) -> tuple[int, dict | None]:
         data_dir = task_dataset(args) if args.task else args.data
         _, state, history, out = run_training(args, data_dir, evaluation)
     except KeyboardInterrupt:
-        print("interrupted: the finished steps are checkpointed; continue with --resume", file=sys.stderr)
+        print("interrupted: the finished steps are checkpointed; continue with --resume "
+              "(a run with nothing left to train evaluates its last checkpoint)", file=sys.stderr)
         return 130, None
-    except NonFiniteLossError as error:
+    except (NonFiniteLossError, CheckpointWriteError) as error:
         print(f"error: {error}", file=sys.stderr)
+        return 1, None
+    except OSError as error:
+        print(f"error: {error}; the finished steps up to the last checkpoint are kept, continue "
+              "with --resume once the cause is fixed", file=sys.stderr)
         return 1, None
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
@@ -309,7 +358,7 @@ def run(args: argparse.Namespace) -> tuple[int, dict | None]:
         return 0, None
     results = evaluation.final
     if results is None:  # a resumed run that had nothing left to train
-        results = run_evaluation(out, seeds, args.eval_sampler, args.eval_sample_steps, out_dir=out,
+        results = run_evaluation(out, seeds, args.eval_sampler, args.sample_steps, out_dir=out,
                                  task=args.task, show_bar=True,
                                  progress=lambda message: print(message, file=sys.stderr, flush=True))
     print(f"evaluation: compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s")

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from flax import struct
 
-from experiments.evaluate import parse_seeds, summary_line, with_sampler
+from experiments.cli import parse_seeds
+from experiments.evaluate import summary_line, with_sampler
 from tfdp_jax.eval import (Rollouts, compile_evaluation, failure_of, make_rollout,
                            plot_trajectories, summary, trace_view_frames, write_video)
 from tfdp_jax.policy import SMOKE, Normalizer, Policy, Runner
@@ -241,7 +242,7 @@ def test_the_cli_evaluates_a_checkpoint_and_writes_consistent_results(tmp_path, 
     save_state(checkpoint_manager(run, config), create_train_state(runner.policy, config))
     out = tmp_path / "eval"
     # one seed: the same program as the single-seed test's (a persistent-cache hit)
-    assert main(["--checkpoint", run, "--seeds", "3", "--max-steps", str(SHORT_STEPS),
+    assert main(["--checkpoint", run, "--eval-seeds", "3-3", "--max-steps", str(SHORT_STEPS),
                  "--out", str(out)]) == 0
     printed = capsys.readouterr().out.splitlines()
     assert printed[0].startswith("compile ") and " s, run " in printed[0]

@@ -137,7 +137,7 @@ def test_demo_reset_keys_reject_unknown_episodes_and_foreign_data(smoke_run, tmp
 
     _, _, _, root = smoke_run
     data_dir = str(root / "data" / "keyboard_32px_seed0")
-    with pytest.raises(ValueError, match=r"--seeds index the demonstrations of .*: 0-0, got \[1\]"):
+    with pytest.raises(ValueError, match=r"--eval-seeds index the demonstrations of .*: 0-0, got \[1\]"):
         demo_reset_keys(data_dir, [1])
     (tmp_path / "meta.json").write_text(json.dumps({"task": "keyboard"}))
     with pytest.raises(ValueError, match=r"meta.json: field 'reset_keys' is missing"):

@@ -40,7 +40,7 @@ def test_finished_variants_are_reused_not_retrained(tmp_path, monkeypatch):
         raise AssertionError(f"{args.variant} was trained again")
 
     monkeypatch.setattr(train, "run", no_training)
-    assert replicate.main(["--variants", "dp,tfdp", "--seeds", "3", "--out", str(tmp_path)]) == 0
+    assert replicate.main(["--variants", "dp,tfdp", "--eval-seeds", "3", "--out", str(tmp_path)]) == 0
     assert "| tfdp | 100.00 % | 3 / 3 |" in (tmp_path / "table.md").read_text()
     with open(tmp_path / "replicate.json") as f:
         assert set(json.load(f)["variants"]) == {"dp", "tfdp"}

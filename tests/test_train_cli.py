@@ -27,10 +27,10 @@ def test_recipe_flags_override_the_preset_and_nothing_else():
 
 
 def test_steps_replace_a_presets_epochs_and_cannot_be_given_with_them():
-    _, config = _configs("--preset", "quick", "--steps", "7")
+    _, config = _configs("--preset", "quick", "--train-steps", "7")
     assert (config.num_steps, config.epochs) == (7, None)
     with pytest.raises(SystemExit):
-        train.parse_args(["--task", "keyboard", "--steps", "7", "--epochs", "2"])
+        train.parse_args(["--task", "keyboard", "--train-steps", "7", "--epochs", "2"])
 
 
 @pytest.mark.parametrize("flags, message", [

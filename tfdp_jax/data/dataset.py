@@ -105,13 +105,16 @@ def _check_consistent(episodes: list[dict], paths: list[str], meta: dict, meta_p
                 f"{image_shape[0]} x {image_shape[1]}")
 
 
-def load_dataset(directory: str, rendering: TraceRendering = TraceRendering()) -> Dataset:
+def load_dataset(directory: str, rendering: TraceRendering = TraceRendering(),
+                 min_frames: int = 1) -> Dataset:
     """Reads, validates and uploads a dataset folder, rendering the trace views of every frame.
 
     Args:
       directory: a folder of ``episode_NNN.npz`` files and ``meta.json`` (see ``episode.py``).
       rendering: how the trace image and the focused global image are rendered; it must match
         the policy's (``PolicyConfig.rendering``).
+      min_frames: the fewest frames an episode may have (a policy's observation window,
+        ``PolicyConfig.obs_steps``: a shorter episode has no window of real observations).
 
     Raises:
       EpisodeFormatError (a ValueError) naming the file and the field on any violation.
@@ -119,6 +122,11 @@ def load_dataset(directory: str, rendering: TraceRendering = TraceRendering()) -
     paths = episode_paths(directory)
     meta = read_meta(directory)
     episodes = [read_episode(path) for path in paths]
+    for path, episode in zip(paths, episodes):
+        if episode["ee_pos"].shape[0] < min_frames:
+            raise EpisodeFormatError(
+                f"{path}: has {episode['ee_pos'].shape[0]} frames, fewer than the policy's "
+                f"observation window of {min_frames} (drop the episode or shorten n_obs_steps)")
     _check_consistent(episodes, paths, meta, f"{directory}/meta.json")
 
     height, width = episodes[0]["global"].shape[1:3]

@@ -18,6 +18,8 @@ from __future__ import annotations
 import json
 import os
 import re
+import zipfile
+import zlib
 
 import numpy as np
 
@@ -70,11 +72,17 @@ def read_episode(path: str) -> dict[str, np.ndarray]:
     Raises:
       EpisodeFormatError (a ValueError) naming the file and the field on any violation.
     """
-    with np.load(path) as npz:
-        missing = [f for f in EPISODE_FIELDS if f not in npz.files]
-        if missing:
-            _fail(path, missing[0], f"is missing (an episode needs {', '.join(EPISODE_FIELDS)})")
-        episode = {f: npz[f] for f in EPISODE_FIELDS}
+    try:
+        with np.load(path) as npz:
+            missing = [f for f in EPISODE_FIELDS if f not in npz.files]
+            if missing:
+                _fail(path, missing[0], f"is missing (an episode needs {', '.join(EPISODE_FIELDS)})")
+            episode = {f: npz[f] for f in EPISODE_FIELDS}
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as error:
+        if isinstance(error, EpisodeFormatError):
+            raise
+        raise EpisodeFormatError(f"{path}: not a readable .npz archive (truncated or corrupt: "
+                                 f"{type(error).__name__}: {error})") from None
 
     num_frames = episode["global"].shape[0] if episode["global"].ndim == 4 else None
     height, width = (episode["global"].shape[1:3] if num_frames is not None else (None, None))

@@ -4,16 +4,27 @@
       policy_config.json   PolicyConfig (variant, networks, sampler, rendering, image size)
       normalizer.json      the ranges fitted on the training data
       train_config.json    TrainConfig
-      training_data.json   {"data": the absolute path of the dataset folder it trained on}
-                           (written by ``experiments.train``; read by ``experiments.open_loop``)
+      training_data.json   {"data": the absolute path of the dataset folder it trained on,
+                            "task": the sim task of its meta.json, or null}
+                           (written by ``experiments.train``; read by ``experiments.open_loop``
+                           and ``experiments.evaluate``)
       checkpoints/<step>/  the TrainState at that step (orbax; written atomically: a temporary
                            folder renamed when complete), the latest ``keep_checkpoints`` kept
+      run.lock             held (``run_lock``) by the process writing into the folder
+      incomplete_checkpoints/<step>/  step folders that could not be restored, moved aside by a
+                           resumed run (``restore_latest``)
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
+import shutil
+import socket
+import sys
+from collections.abc import Callable
 
 import jax
 import orbax.checkpoint as ocp
@@ -22,8 +33,58 @@ from tfdp_jax.policy import Normalizer, Policy, PolicyConfig
 from tfdp_jax.training.config import TrainConfig
 from tfdp_jax.training.state import TrainState, create_train_state
 
-POLICY_CONFIG, NORMALIZER, TRAIN_CONFIG, TRAINING_DATA, CHECKPOINTS = (
-    "policy_config.json", "normalizer.json", "train_config.json", "training_data.json", "checkpoints")
+POLICY_CONFIG, NORMALIZER, TRAIN_CONFIG, TRAINING_DATA, CHECKPOINTS, LOCK, INCOMPLETE = (
+    "policy_config.json", "normalizer.json", "train_config.json", "training_data.json", "checkpoints",
+    "run.lock", "incomplete_checkpoints")
+
+
+class RunFolderError(ValueError):
+    """A run folder is not one, is another run's, is busy, or cannot be written."""
+
+
+_held_locks: dict[str, int] = {}
+
+
+@contextlib.contextmanager
+def run_lock(out_dir: str):
+    """Holds ``out_dir/run.lock`` (an exclusive ``flock``, released when the process ends, however
+    it ends) while a run writes into ``out_dir``; re-entrant within one process.
+
+    Raises:
+      RunFolderError: another process holds the lock, or ``out_dir`` cannot be written.
+    """
+    key = os.path.realpath(out_dir)
+    if key in _held_locks:
+        _held_locks[key] += 1
+        try:
+            yield
+        finally:
+            _held_locks[key] -= 1
+        return
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+        handle = open(os.path.join(out_dir, LOCK), "a+")
+    except OSError as error:
+        raise RunFolderError(f"{out_dir}: cannot write into this folder ({error.strerror})") from None
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise RunFolderError(f"{out_dir}: another run ({holder}) is writing into this folder; "
+                             "wait for it to end or choose another output folder") from None
+    handle.truncate(0)
+    handle.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+    handle.flush()
+    _held_locks[key] = 1
+    try:
+        yield
+    finally:
+        del _held_locks[key]
+        handle.truncate(0)
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        handle.close()
 
 
 def write_run_files(out_dir: str, policy: Policy, config: TrainConfig) -> None:
@@ -36,9 +97,16 @@ def write_run_files(out_dir: str, policy: Policy, config: TrainConfig) -> None:
 
 
 def read_run_files(out_dir: str) -> tuple[Policy, TrainConfig]:
-    """The Policy and TrainConfig of a run folder."""
+    """The Policy and TrainConfig of a run folder.
+
+    Raises:
+      RunFolderError: a file of the run folder is missing.
+    """
     def read(name):
-        with open(os.path.join(out_dir, name)) as f:
+        path = os.path.join(out_dir, name)
+        if not os.path.isfile(path):
+            raise RunFolderError(f"{out_dir}: not a training run folder ({name} is missing)")
+        with open(path) as f:
             return f.read()
     normalizer = Normalizer.from_json(read(NORMALIZER))
     policy = Policy(normalizer=normalizer, config=PolicyConfig.from_json(read(POLICY_CONFIG)),
@@ -46,21 +114,31 @@ def read_run_files(out_dir: str) -> tuple[Policy, TrainConfig]:
     return policy, TrainConfig.from_json(read(TRAIN_CONFIG))
 
 
-def record_training_data(out_dir: str, data_dir: str) -> None:
-    """Writes ``training_data.json``: where the run's demonstrations are (an absolute path)."""
+def record_training_data(out_dir: str, data_dir: str, task: str | None = None) -> None:
+    """Writes ``training_data.json``: where the run's demonstrations are (an absolute path) and
+    their sim task (None for data from elsewhere)."""
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, TRAINING_DATA), "w") as f:
-        json.dump({"data": os.path.abspath(data_dir)}, f, indent=2)
+        json.dump({"data": os.path.abspath(data_dir), "task": task}, f, indent=2)
         f.write("\n")
+
+
+def _training_record(out_dir: str) -> dict:
+    path = os.path.join(out_dir, TRAINING_DATA)
+    if not os.path.isfile(path):
+        return {}
+    with open(path) as f:
+        return json.load(f)
 
 
 def recorded_training_data(out_dir: str) -> str | None:
     """The dataset folder ``training_data.json`` names, or None if the run did not record one."""
-    path = os.path.join(out_dir, TRAINING_DATA)
-    if not os.path.isfile(path):
-        return None
-    with open(path) as f:
-        return json.load(f)["data"]
+    return _training_record(out_dir).get("data")
+
+
+def recorded_task(out_dir: str) -> str | None:
+    """The sim task ``training_data.json`` names, or None if the run did not record one."""
+    return _training_record(out_dir).get("task")
 
 
 def checkpoint_manager(out_dir: str, config: TrainConfig) -> ocp.CheckpointManager:
@@ -86,10 +164,52 @@ def restore_state(manager: ocp.CheckpointManager, like: TrainState, step: int | 
     return manager.restore(step, args=ocp.args.StandardRestore(abstract))
 
 
-def load_trained_policy(out_dir: str, step: int | None = None):
-    """(policy, EMA parameters, step) of a run folder's checkpoint (default: the latest)."""
+def restore_latest(manager: ocp.CheckpointManager, like: TrainState,
+                   report: Callable[[str], None] | None = None) -> tuple[TrainState, list[int]]:
+    """The TrainState of the latest step folder that restores, and the later steps that did not
+    (a folder left partial by a process killed mid-write); each skipped step is reported.
+
+    Raises:
+      FileNotFoundError: no checkpoint, or none that restores (the latest one's error chained).
+    """
+    report = report or (lambda message: print(message, file=sys.stderr))
+    steps = sorted(manager.all_steps(), reverse=True)
+    if not steps:
+        raise FileNotFoundError(f"{manager.directory}: no checkpoint to restore")
+    skipped = []
+    for step in steps:
+        try:
+            return restore_state(manager, like, step), skipped
+        except Exception as error:  # orbax raises several types for a partial folder
+            report(f"checkpoint step {step} in {manager.directory} is incomplete or unreadable "
+                   f"({type(error).__name__}: {str(error).splitlines()[0][:200]}); "
+                   + (f"falling back to step {steps[len(skipped) + 1]}"
+                      if len(skipped) + 1 < len(steps) else "no earlier checkpoint"))
+            skipped.append(step)
+            last_error = error
+    raise FileNotFoundError(f"{manager.directory}: no checkpoint restores (steps {steps})") from last_error
+
+
+def set_aside(out_dir: str, manager: ocp.CheckpointManager, steps: list[int]) -> None:
+    """Moves step folders that do not restore to ``out_dir/incomplete_checkpoints/`` (kept, not
+    deleted), so that the resumed run can write those steps again."""
+    for step in steps:
+        target = os.path.join(out_dir, INCOMPLETE, str(step))
+        os.makedirs(os.path.dirname(target), exist_ok=True)
+        shutil.rmtree(target, ignore_errors=True)
+        shutil.move(os.path.join(out_dir, CHECKPOINTS, str(step)), target)
+    manager.reload()
+
+
+def load_trained_policy(out_dir: str, step: int | None = None,
+                        report: Callable[[str], None] | None = None):
+    """(policy, EMA parameters, step) of a run folder's checkpoint (default: the latest one that
+    restores; a later, incomplete one is reported and skipped)."""
     policy, config = read_run_files(out_dir)
     like = jax.eval_shape(lambda: create_train_state(policy, config))
     manager = checkpoint_manager(out_dir, config)
-    state = restore_state(manager, like, step)
+    if step is None:
+        state, _ = restore_latest(manager, like, report)
+    else:
+        state = restore_state(manager, like, step)
     return policy, state.ema_params, int(state.step)

@@ -22,8 +22,8 @@ import numpy as np
 
 from tfdp_jax.data import Dataset
 from tfdp_jax.policy import Policy, PolicyConfig
-from tfdp_jax.training.checkpoint import (checkpoint_manager, read_run_files, restore_state, save_state,
-                                          write_run_files)
+from tfdp_jax.training.checkpoint import (RunFolderError, checkpoint_manager, read_run_files,
+                                          restore_latest, save_state, set_aside, write_run_files)
 from tfdp_jax.training.config import TrainConfig
 from tfdp_jax.training.state import TrainState, create_train_state
 from tfdp_jax.training.step import make_train_step, replicate
@@ -36,6 +36,16 @@ class NonFiniteLossError(RuntimeError):
         self.step, self.last_checkpoint = step, last_checkpoint
         super().__init__(f"{what} at step {step}; training stopped, the last good checkpoint is "
                          f"step {last_checkpoint}")
+
+
+class CheckpointWriteError(RuntimeError):
+    """A checkpoint could not be written (disk full, folder made read-only, ...)."""
+
+    def __init__(self, step: int, out_dir: str, error: OSError, last_checkpoint: int | None):
+        self.step, self.last_checkpoint = step, last_checkpoint
+        super().__init__(f"could not write the checkpoint of step {step} into {out_dir} "
+                         f"({error.strerror or error}); training stopped, the last complete "
+                         f"checkpoint is step {last_checkpoint}")
 
 
 @jax.jit
@@ -51,7 +61,7 @@ def _saved_policy(out_dir: str, policy: Policy, config: TrainConfig) -> Policy:
                                           ("train", saved_config, config))
                    for f in dataclasses.fields(old) if getattr(old, f.name) != getattr(new, f.name)]
     if differences:
-        raise ValueError(f"{out_dir}: resuming continues a run with its own configuration; "
+        raise RunFolderError(f"{out_dir}: resuming continues a run with its own configuration; "
                          f"differences: {'; '.join(differences)}")
     return saved
 
@@ -64,7 +74,8 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
           config: TrainConfig = TrainConfig(), devices: Sequence[jax.Device] | None = None,
           resume: bool = False, progress: Callable[[dict], None] | None = None,
           snapshot_steps: Collection[int] = (),
-          on_snapshot: Callable[[int, Policy, TrainState], None] | None = None):
+          on_snapshot: Callable[[int, Policy, TrainState], None] | None = None,
+          report: Callable[[str], None] | None = None):
     """Trains a policy on ``dataset`` for ``config.num_steps`` updates, checkpointing in ``out_dir``.
 
     Args:
@@ -81,6 +92,8 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         'elapsed_s', 'checkpoint' (the step saved, or None)}.
       snapshot_steps: steps after which ``on_snapshot(step, policy, state)`` is called with the
         unreplicated TrainState (its time is not counted in the reported rates).
+      report: called with a line about a resumed run's skipped (incomplete) checkpoints
+        (default: stderr).
 
     Returns:
       (policy, state, history): the Policy, the final unreplicated TrainState, and
@@ -88,6 +101,9 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
 
     Raises:
       NonFiniteLossError: on a NaN or infinite loss.
+      CheckpointWriteError: a checkpoint could not be written.
+      RunFolderError: ``out_dir`` holds checkpoints and ``resume`` is False, or a resumed run's
+        configuration differs from the saved one.
     """
     devices = list(jax.local_devices() if devices is None else devices)
     config = config.for_frames(dataset.num_frames)
@@ -96,12 +112,16 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     resuming = resume and manager.latest_step() is not None
     if resuming:
         policy = _saved_policy(out_dir, policy, config)
+    elif manager.latest_step() is not None:
+        raise RunFolderError(f"{out_dir}: holds the checkpoints of a run (up to step "
+                             f"{manager.latest_step()}); resume it, or train into another folder")
     else:
         write_run_files(out_dir, policy, config)
     train_step = make_train_step(policy.config, policy.action_dim, config, devices)
     state = create_train_state(policy, config)
     if resuming:
-        state = restore_state(manager, state)
+        state, incomplete = restore_latest(manager, state, report)
+        set_aside(out_dir, manager, incomplete)
     first_step = int(state.step)
 
     replicated = replicate(state, devices)
@@ -115,7 +135,10 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         state = _unreplicate(replicated)
         if not _all_finite(state.params):
             raise NonFiniteLossError(done, "a parameter is not finite", manager.latest_step())
-        save_state(manager, state)
+        try:
+            save_state(manager, state)
+        except OSError as error:
+            raise CheckpointWriteError(done, out_dir, error, manager.latest_step()) from error
 
     def report(done: int, save: bool) -> None:
         nonlocal pending, last_report
