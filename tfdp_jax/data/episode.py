@@ -8,9 +8,10 @@ A dataset is a folder of ``episode_NNN.npz`` files plus ``meta.json``. Each epis
     camera_K              float[3, 3]         global camera intrinsics (OpenCV)
     camera_T_cw           float[4, 4]         global camera world -> camera transform
 
-Everything is checked when it is read (shapes, dtypes, finiteness, a rigid ``camera_T_cw``, an
-upper-triangular ``camera_K`` with positive focal lengths); an error names the file, the field and
-what was expected. Nothing downstream checks again.
+Everything is checked when it is read (a readable archive, shapes, dtypes, finiteness, a rigid
+``camera_T_cw`` with some ``ee_pos`` in front of the camera, an upper-triangular ``camera_K`` with
+positive focal lengths); an error names the file, the field and what was expected. Nothing
+downstream checks again.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ import zipfile
 import zlib
 
 import numpy as np
+
+from tfdp_jax.trace.project import MIN_DEPTH
 
 IMAGE_FIELDS = ("global", "side", "wrist")
 EPISODE_FIELDS = IMAGE_FIELDS + ("ee_pos", "action", "camera_K", "camera_T_cw")
@@ -100,7 +103,17 @@ def read_episode(path: str) -> dict[str, np.ndarray]:
         _require_finite_float(path, field, episode[field])
         episode[field] = episode[field].astype(np.float32)
     _check_camera(path, episode["camera_K"], episode["camera_T_cw"])
+    _check_trace_visible(path, episode["ee_pos"], episode["camera_T_cw"])
     return episode
+
+
+def _check_trace_visible(path: str, ee_pos: np.ndarray, T_cw: np.ndarray) -> None:
+    """At least one ee_pos in front of the global camera, or the episode has no trace at all."""
+    depth = ee_pos.astype(np.float64) @ T_cw[2, :3].astype(np.float64) + float(T_cw[2, 3])
+    if not np.any(depth > MIN_DEPTH):
+        _fail(path, "camera_T_cw", f"puts every ee_pos behind the camera (depths {depth.min():.3f} "
+              f"to {depth.max():.3f} m), so the episode has no trace: it must map the base frame "
+              "to the camera (OpenCV axes, z forward); a camera-to-world pose must be inverted")
 
 
 def episode_paths(directory: str) -> list[str]:

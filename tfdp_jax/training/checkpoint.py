@@ -108,9 +108,9 @@ def read_run_files(out_dir: str) -> tuple[Policy, TrainConfig]:
             raise RunFolderError(f"{out_dir}: not a training run folder ({name} is missing)")
         with open(path) as f:
             return f.read()
+    config = PolicyConfig.from_json(read(POLICY_CONFIG))
     normalizer = Normalizer.from_json(read(NORMALIZER))
-    policy = Policy(normalizer=normalizer, config=PolicyConfig.from_json(read(POLICY_CONFIG)),
-                    action_dim=int(normalizer.action_low.shape[0]))
+    policy = Policy(normalizer=normalizer, config=config, action_dim=int(normalizer.action_low.shape[0]))
     return policy, TrainConfig.from_json(read(TRAIN_CONFIG))
 
 
@@ -164,30 +164,32 @@ def restore_state(manager: ocp.CheckpointManager, like: TrainState, step: int | 
     return manager.restore(step, args=ocp.args.StandardRestore(abstract))
 
 
-def restore_latest(manager: ocp.CheckpointManager, like: TrainState,
+def restore_latest(out_dir: str, config: TrainConfig, like: TrainState,
                    report: Callable[[str], None] | None = None) -> tuple[TrainState, list[int]]:
-    """The TrainState of the latest step folder that restores, and the later steps that did not
-    (a folder left partial by a process killed mid-write); each skipped step is reported.
+    """The TrainState of the run folder's latest step folder that restores, and the later steps
+    that did not (a folder left partial by a process killed mid-write); each skipped step is
+    reported (default: on stderr).
 
     Raises:
       FileNotFoundError: no checkpoint, or none that restores (the latest one's error chained).
     """
     report = report or (lambda message: print(message, file=sys.stderr))
-    steps = sorted(manager.all_steps(), reverse=True)
+    steps = sorted(checkpoint_manager(out_dir, config).all_steps(), reverse=True)
     if not steps:
-        raise FileNotFoundError(f"{manager.directory}: no checkpoint to restore")
+        raise FileNotFoundError(f"{os.path.join(out_dir, CHECKPOINTS)}: no checkpoint to restore")
     skipped = []
     for step in steps:
-        try:
-            return restore_state(manager, like, step), skipped
+        try:  # a fresh manager each time: a failed restore leaves orbax's handlers confused
+            return restore_state(checkpoint_manager(out_dir, config), like, step), skipped
         except Exception as error:  # orbax raises several types for a partial folder
-            report(f"checkpoint step {step} in {manager.directory} is incomplete or unreadable "
-                   f"({type(error).__name__}: {str(error).splitlines()[0][:200]}); "
+            report(f"checkpoint step {step} in {os.path.join(out_dir, CHECKPOINTS)} is incomplete "
+                   f"or unreadable ({type(error).__name__}: {str(error).splitlines()[0][:200]}); "
                    + (f"falling back to step {steps[len(skipped) + 1]}"
                       if len(skipped) + 1 < len(steps) else "no earlier checkpoint"))
             skipped.append(step)
             last_error = error
-    raise FileNotFoundError(f"{manager.directory}: no checkpoint restores (steps {steps})") from last_error
+    raise FileNotFoundError(f"{os.path.join(out_dir, CHECKPOINTS)}: no checkpoint restores "
+                            f"(steps {steps})") from last_error
 
 
 def set_aside(out_dir: str, manager: ocp.CheckpointManager, steps: list[int]) -> None:
@@ -207,9 +209,8 @@ def load_trained_policy(out_dir: str, step: int | None = None,
     restores; a later, incomplete one is reported and skipped)."""
     policy, config = read_run_files(out_dir)
     like = jax.eval_shape(lambda: create_train_state(policy, config))
-    manager = checkpoint_manager(out_dir, config)
     if step is None:
-        state, _ = restore_latest(manager, like, report)
+        state, _ = restore_latest(out_dir, config, like, report)
     else:
-        state = restore_state(manager, like, step)
+        state = restore_state(checkpoint_manager(out_dir, config), like, step)
     return policy, state.ema_params, int(state.step)

@@ -120,7 +120,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     train_step = make_train_step(policy.config, policy.action_dim, config, devices)
     state = create_train_state(policy, config)
     if resuming:
-        state, incomplete = restore_latest(manager, state, report)
+        state, incomplete = restore_latest(out_dir, config, state, report)
         set_aside(out_dir, manager, incomplete)
     first_step = int(state.step)
 

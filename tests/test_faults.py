@@ -1,0 +1,383 @@
+"""The catalogue of bad inputs and faults (README, "Bad inputs and faults"): each either fails with
+an error naming the file, field, flag or value and what was expected, or is contained, flagged and
+loses nothing. Entries already asserted elsewhere are listed in the README with their test.
+
+The training entries use tests/test_training.py's smoke policy, data and run length, so that
+their programs are persistent-cache hits.
+"""
+
+import dataclasses
+import errno
+import fcntl
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from experiments import evaluate, replicate, train
+from experiments.cli import parse_seeds
+from tfdp_jax.data import EpisodeFormatError, load_dataset, read_episode
+from tfdp_jax.data.episode import save_episode
+from tfdp_jax.data.synthetic import synthetic_episode, write_synthetic_dataset
+from tfdp_jax.policy import SMOKE
+from tfdp_jax.training import (CheckpointWriteError, RunFolderError, TrainConfig, checkpoint_manager,
+                               load_trained_policy, record_training_data, run_lock, train as train_loop)
+
+POLICY = dataclasses.replace(SMOKE, variant="dp")
+SHORT_RUN = TrainConfig(batch_size=4, num_steps=6, warmup_steps=2, learning_rate=1e-3,
+                        checkpoint_every=3, log_every=1, seed=7)
+SIZE = 16
+
+
+def _episode(num_frames=5, **changes):
+    episode = synthetic_episode(np.random.default_rng(0), num_frames, SIZE)
+    for field, change in changes.items():
+        episode[field] = change(episode[field].copy())
+    return episode
+
+
+def _write(tmp_path, episode, name="episode_004.npz"):
+    path = str(tmp_path / name)
+    np.savez(path, **episode)
+    return path
+
+
+# ---------------------------------------------------------------- episode files and datasets
+
+
+def test_a_truncated_episode_file_names_the_file(tmp_path):
+    path = str(tmp_path / "episode_000.npz")
+    save_episode(path, _episode())
+    data = open(path, "rb").read()
+    with open(path, "wb") as f:
+        f.write(data[:len(data) // 2])  # a copy or a write that stopped half-way
+    with pytest.raises(EpisodeFormatError, match=r"episode_000\.npz: not a readable \.npz archive "
+                                                 r"\(truncated or corrupt"):
+        read_episode(path)
+
+
+def test_a_corrupt_episode_file_names_the_file_and_the_damaged_member(tmp_path):
+    path = str(tmp_path / "episode_000.npz")
+    np.savez(path, **_episode())  # uncompressed, so the flipped bytes land in an array's data
+    data = bytearray(open(path, "rb").read())
+    data[len(data) // 3: len(data) // 3 + 64] = bytes(64)
+    with open(path, "wb") as f:
+        f.write(bytes(data))
+    with pytest.raises(EpisodeFormatError) as error:
+        read_episode(path)
+    assert str(error.value).startswith(f"{path}: not a readable .npz archive")
+    assert "CRC" in str(error.value)
+
+
+def _left_handed(T):
+    T[:3, 0] = -T[:3, 0]  # orthonormal columns, det R = -1: a mirror, not a rotation
+    return T
+
+
+def _zero_focal(K):
+    K[1, 1] = 0.0
+    return K
+
+
+def _facing_away(T):
+    """The synthetic camera turned half a turn about its x axis: same eye 1.2 m above the
+    workspace, looking up instead of down."""
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0]) @ T[:3, :3]
+    T[:3, 3] = -T[:3, :3] @ np.array([0.5, 0.0, 1.2])
+    return T
+
+
+def _inf_at_frame_3(a):
+    a[3, 0] = np.inf
+    return a
+
+
+def _rgba(images):
+    return np.concatenate([images, images[..., :1]], axis=-1)
+
+
+@pytest.mark.parametrize("field, change, message", [
+    ("action", _inf_at_frame_3, "contains NaN or inf"),
+    ("camera_T_cw", _left_handed, "must be a rigid transform"),
+    ("camera_K", _zero_focal, "must have positive focal lengths, got fx="),
+    ("camera_T_cw", _facing_away, "puts every ee_pos behind the camera"),
+    ("global", _rgba, r"must have shape \(5, 16, 16, 3\), got \(5, 16, 16, 4\)"),
+    ("wrist", lambda w: w.astype(np.uint16), "must be uint8, got dtype uint16"),
+])
+def test_a_bad_field_fails_naming_file_field_and_expectation(tmp_path, field, change, message):
+    path = _write(tmp_path, _episode(**{field: change}))
+    with pytest.raises(EpisodeFormatError, match=f"^{path}: field '{field}' {message}"):
+        read_episode(path)
+
+
+def test_the_facing_away_camera_really_sees_every_point_from_behind():
+    """The case above is what its name says: every ee_pos has negative depth in that pose."""
+    episode = _episode(camera_T_cw=_facing_away)
+    T = episode["camera_T_cw"].astype(np.float64)
+    assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3)) and np.isclose(np.linalg.det(T[:3, :3]), 1)
+    depth = (episode["ee_pos"] @ T[:3, :3].T + T[:3, 3])[:, 2]
+    assert np.all(depth < 0)
+
+
+def test_an_episode_shorter_than_the_observation_window_names_the_file(tmp_path):
+    folder = write_synthetic_dataset(str(tmp_path / "data"), (6, 2), SIZE)
+    with pytest.raises(EpisodeFormatError, match=r"episode_001\.npz: has 2 frames, fewer than the "
+                                                 r"policy's observation window of 3"):
+        load_dataset(folder, min_frames=3)
+
+
+def test_a_folder_without_episodes_or_with_a_broken_meta_json_names_it(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(EpisodeFormatError, match="empty: no episode_NNN.npz files"):
+        load_dataset(str(tmp_path / "empty"))
+    folder = write_synthetic_dataset(str(tmp_path / "data"), (4,), SIZE)
+    with open(os.path.join(folder, "meta.json"), "w") as f:
+        f.write('{"task": "keyboard",')
+    with pytest.raises(EpisodeFormatError, match=r"meta\.json: not valid JSON"):
+        load_dataset(folder)
+
+
+# ---------------------------------------------------------------- the CLIs' flags and values
+
+
+@pytest.mark.parametrize("main, flags, flag, value", [
+    (train.parse_args, ["--task", "kyboard"], "--task", "kyboard"),
+    (train.parse_args, ["--task", "keyboard", "--variant", "tfpd"], "--variant", "tfpd"),
+    (train.parse_args, ["--task", "keyboard", "--sampler", "ddmp"], "--sampler", "ddmp"),
+    (train.parse_args, ["--task", "keyboard", "--preset", "huge"], "--preset", "huge"),
+    (evaluate.main, ["--checkpoint", "run", "--sampler", "euler"], "--sampler", "euler"),
+    (replicate.main, ["--preset", "huge"], "--preset", "huge"),
+])
+def test_an_unknown_choice_names_the_flag_the_value_and_the_choices(main, flags, flag, value, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(flags)
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {flag}: invalid choice: '{value}'" in err and "choose from" in err
+
+
+def test_seeds_have_one_form_everywhere():
+    assert parse_seeds("24") == list(range(24)) == parse_seeds("0-23")
+    assert parse_seeds("5-5") == [5] and parse_seeds("1,5,7") == [1, 5, 7]
+    assert parse_seeds("0-2,9") == [0, 1, 2, 9]
+    for bad, message in (("0", "a count must be >= 1"), ("1-x", "seeds must be a count"),
+                         ("7-3", "'7-3' of '7-3' is empty"), ("2,2", "must not repeat"),
+                         ("", "seeds must be a count")):
+        with pytest.raises(ValueError, match=message):
+            parse_seeds(bad)
+
+
+@pytest.mark.parametrize("main, flags, message", [
+    (evaluate.main, ["--checkpoint", "run", "--eval-seeds", "0-x"], "seeds must be a count '24'"),
+    (replicate.main, ["--eval-seeds", "3-1"], "seed range '3-1'"),
+])
+def test_unparsable_seeds_fail_before_anything_loads(main, flags, message, capsys):
+    assert main(flags) == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("main, flags, old, new", [
+    (train.parse_args, ["--task", "keyboard", "--steps", "9"], "--steps", "--train-steps"),
+    (train.parse_args, ["--task", "keyboard", "--eval-sample-steps", "9"], "--eval-sample-steps",
+     "--sample-steps"),
+    (evaluate.main, ["--checkpoint", "run", "--steps", "9"], "--steps", "--sample-steps"),
+    (evaluate.main, ["--checkpoint", "run", "--seeds", "0-3"], "--seeds", "--eval-seeds"),
+    (replicate.main, ["--seeds", "24"], "--seeds", "--eval-seeds"),
+    (replicate.main, ["--steps", "9"], "--steps", "--train-steps"),
+])
+def test_a_renamed_flag_names_its_replacement(main, flags, old, new, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(flags)
+    assert exit_.value.code == 2
+    assert f"{old} was renamed: use {new}" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- run folders and training
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory):
+    return write_synthetic_dataset(str(tmp_path_factory.mktemp("data")), (8, 6), 32, seed=1)
+
+
+@pytest.fixture(scope="module")
+def dataset(dataset_dir):
+    return load_dataset(dataset_dir, POLICY.rendering)
+
+
+@pytest.fixture(scope="module")
+def finished_run(dataset, dataset_dir, tmp_path_factory):
+    """A run folder trained to step 6 (checkpoints 3 and 6) that records its keyboard data."""
+    out = str(tmp_path_factory.mktemp("run"))
+    train_loop(POLICY, dataset, out, SHORT_RUN)
+    record_training_data(out, dataset_dir, "keyboard")
+    return out
+
+
+def _copy(run, tmp_path):
+    copy = str(tmp_path / "copy")
+    shutil.copytree(run, copy)
+    return copy
+
+
+def test_evaluating_a_folder_that_is_not_a_run_names_the_missing_file(tmp_path, capsys):
+    assert evaluate.main(["--checkpoint", str(tmp_path), "--eval-seeds", "1"]) == 2
+    assert f"{tmp_path}: not a training run folder (policy_config.json is missing)" in capsys.readouterr().err
+
+
+def test_evaluating_a_run_on_another_task_names_both_tasks(finished_run, capsys):
+    assert evaluate.main(["--checkpoint", finished_run, "--task", "place_cube"]) == 2
+    assert (f"{finished_run}: the run was trained on task 'keyboard' (training_data.json), not "
+            "'place_cube'") in capsys.readouterr().err
+
+
+def test_resuming_with_another_variant_or_recipe_lists_every_difference(finished_run, dataset):
+    changed = dataclasses.replace(SHORT_RUN, learning_rate=3e-4)
+    with pytest.raises(RunFolderError) as error:
+        train_loop(dataclasses.replace(POLICY, variant="tfdp"), dataset, finished_run, changed, resume=True)
+    message = str(error.value)
+    assert message.startswith(f"{finished_run}: resuming continues a run with its own configuration")
+    assert "policy.variant: saved 'dp', now 'tfdp'" in message
+    assert "train.learning_rate: saved 0.001, now 0.0003" in message
+
+
+def test_training_afresh_into_a_run_folder_is_refused(finished_run, dataset):
+    with pytest.raises(RunFolderError, match=r"holds the checkpoints of a run \(up to step 6\); resume it"):
+        train_loop(POLICY, dataset, finished_run, SHORT_RUN)
+    assert checkpoint_manager(finished_run, SHORT_RUN).latest_step() == 6  # untouched
+
+
+def test_resuming_on_other_data_names_both_folders(finished_run, dataset_dir, tmp_path, capsys):
+    other = write_synthetic_dataset(str(tmp_path / "other"), (5,), 32)
+    code, _ = train.run(train.parse_args(["--data", other, "--preset", "smoke", "--variant", "dp",
+                                          "--resume", "--out", finished_run]))
+    assert code == 2
+    assert (f"{finished_run}: --resume continues a run trained on {os.path.abspath(dataset_dir)}, "
+            f"not on {os.path.abspath(other)}") in capsys.readouterr().err
+
+
+def test_a_partial_checkpoint_is_skipped_said_and_set_aside(finished_run, dataset, tmp_path):
+    run = _copy(finished_run, tmp_path)
+    shutil.rmtree(os.path.join(run, "checkpoints", "6", "default"))  # killed while writing the arrays
+    said = []
+    policy, _, step = load_trained_policy(run, report=said.append)
+    assert step == 3 and len(said) == 1
+    assert said[0].startswith("checkpoint step 6 in ") and said[0].endswith("falling back to step 3")
+
+    said.clear()
+    _, state, history = train_loop(POLICY, dataset, run, SHORT_RUN, resume=True, report=said.append)
+    assert len(said) == 1 and "step 6" in said[0] and "falling back to step 3" in said[0]
+    np.testing.assert_array_equal(history["step"], [4, 5, 6])  # steps 4-6 trained again
+    assert int(state.step) == 6 and checkpoint_manager(run, SHORT_RUN).latest_step() == 6
+    assert os.path.isdir(os.path.join(run, "incomplete_checkpoints", "6"))  # kept, not deleted
+    assert load_trained_policy(run, report=said.append)[2] == 6 and len(said) == 1
+
+
+def test_ctrl_c_during_training_checkpoints_the_finished_steps(dataset, tmp_path):
+    def interrupt_at_4(record):
+        if record["step"] == 4:
+            raise KeyboardInterrupt
+
+    out = str(tmp_path / "run")
+    with pytest.raises(KeyboardInterrupt):
+        train_loop(POLICY, dataset, out, SHORT_RUN, progress=interrupt_at_4)
+    assert checkpoint_manager(out, SHORT_RUN).latest_step() == 4
+
+
+def test_ctrl_c_in_the_job_exits_130_and_says_how_to_continue(tmp_path, monkeypatch, capsys):
+    def interrupted(*_, **__):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train, "run_training", interrupted)
+    args = train.parse_args(["--data", str(tmp_path), "--preset", "smoke", "--out", str(tmp_path / "run")])
+    assert train.run(args) == (130, None)
+    assert "interrupted: the finished steps are checkpointed; continue with --resume" in capsys.readouterr().err
+
+
+def test_a_full_disk_stops_training_naming_the_step_and_keeps_the_last_checkpoint(dataset, tmp_path,
+                                                                                monkeypatch):
+    import tfdp_jax.training.loop as loop
+
+    saves = []
+
+    def save_until_full(manager, state):
+        if saves:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        saves.append(int(state.step))
+        save_state(manager, state)
+
+    save_state = loop.save_state
+    monkeypatch.setattr(loop, "save_state", save_until_full)
+    out = str(tmp_path / "run")
+    with pytest.raises(CheckpointWriteError, match=r"could not write the checkpoint of step 6 into "
+                       r".*\(No space left on device\); training stopped, the last complete "
+                       r"checkpoint is step 3"):
+        train_loop(POLICY, dataset, out, SHORT_RUN)
+    assert saves == [3] and checkpoint_manager(out, SHORT_RUN).latest_step() == 3
+
+
+def test_an_unwritable_out_fails_before_any_work(tmp_path, monkeypatch, capsys):
+    def no_work(*_, **__):
+        raise AssertionError("collected or trained despite an unwritable --out")
+
+    monkeypatch.setattr(train, "task_dataset", no_work)
+    monkeypatch.setattr(train, "run_training", no_work)
+    (tmp_path / "file").write_text("not a folder")
+    out = str(tmp_path / "file" / "run")
+    args = train.parse_args(["--task", "keyboard", "--preset", "smoke", "--out", out])
+    assert train.run(args) == (2, None)
+    assert f"{out}: cannot write into this folder (Not a directory)" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_a_read_only_out_fails_before_any_work(tmp_path, capsys):
+    (tmp_path / "ro").mkdir()
+    os.chmod(tmp_path / "ro", 0o555)
+    args = train.parse_args(["--data", str(tmp_path), "--preset", "smoke", "--out", str(tmp_path / "ro" / "run")])
+    assert train.run(args) == (2, None)
+    assert "cannot write into this folder (Permission denied)" in capsys.readouterr().err
+
+
+def test_two_runs_into_one_out_the_second_is_refused_naming_the_first(tmp_path, monkeypatch, capsys):
+    def no_work(*_, **__):
+        raise AssertionError("trained into a folder another run is writing")
+
+    monkeypatch.setattr(train, "run_training", no_work)
+    out = str(tmp_path / "run")
+    args = train.parse_args(["--data", str(tmp_path), "--preset", "smoke", "--out", out])
+    os.makedirs(out)
+    # the first run holds the lock through its own open file, as another process would
+    with open(os.path.join(out, "run.lock"), "a+") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        held.write("pid 4242 on other-host\n")
+        held.flush()
+        assert train.run(args) == (2, None)
+        assert (f"{out}: another run (pid 4242 on other-host) is writing into this folder"
+                in capsys.readouterr().err)
+        fcntl.flock(held, fcntl.LOCK_UN)
+    with run_lock(out):  # released by its holder, the folder can be taken again
+        with run_lock(out):  # and the holding process may re-enter it
+            pass
+
+
+def test_ctrl_c_during_an_evaluation_exits_130_and_writes_nothing(finished_run, tmp_path, monkeypatch,
+                                                                 capsys):
+    import tfdp_jax.eval
+
+    def interrupted(*_, **__):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(tfdp_jax.eval, "compile_evaluation", interrupted)
+    out = tmp_path / "eval"
+    assert evaluate.main(["--checkpoint", finished_run, "--eval-seeds", "2", "--out", str(out)]) == 130
+    assert "interrupted: the evaluation stopped before its results; nothing was written" in capsys.readouterr().err
+    assert not (out / "results.json").exists()
+    with run_lock(str(out)):  # the evaluation let go of its folder
+        pass
+
+
+def test_the_training_data_record_names_the_task(finished_run, dataset_dir):
+    with open(os.path.join(finished_run, "training_data.json")) as f:
+        assert json.load(f) == {"data": os.path.abspath(dataset_dir), "task": "keyboard"}
