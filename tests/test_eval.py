@@ -5,8 +5,11 @@ References: the sim's own success logic (the expert), single-seed rollouts, hand
 and a NumPy pinhole projection for the video's trace panel.
 """
 
+import copy
+import errno
 import json
 import os
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -16,7 +19,7 @@ from flax import struct
 
 from experiments.cli import parse_seeds
 from experiments.evaluate import summary_line, with_sampler
-from tfdp_jax.eval import (Rollouts, compile_evaluation, failure_of, make_rollout,
+from tfdp_jax.eval import (Rollouts, compile_evaluation, episode_keys, failure_of, make_rollout,
                            plot_trajectories, summary, trace_view_frames, write_video)
 from tfdp_jax.policy import SMOKE, Normalizer, Policy, Runner
 from tfdp_jax.sim import MAX_EVENTS, make_env
@@ -103,6 +106,31 @@ def test_vmapped_seeds_equal_the_same_episodes_run_one_after_the_other(short_env
     np.testing.assert_allclose(rollouts.tcp_path[:, 0], np.broadcast_to(short_env.home_tcp, (2, 3)), atol=1e-3)
     assert np.all(np.linalg.norm(rollouts.tcp_path[:, -1] - short_env.home_tcp, axis=-1) > 1e-3)
     assert not rollouts.success.any() and rollouts.failed.all() and np.all(rollouts.steps == SHORT_STEPS)
+
+
+def test_a_physics_blow_up_fails_its_own_episode_with_its_reason_and_no_other(short_env, runner, pair):
+    """Seed 11 starts with every joint velocity at 1e30 (a model or scene that explodes): its
+    episode must end at its first step as 'unstable physics', while seed 3, vmapped beside it,
+    runs exactly as it does beside a healthy seed 11 (the ``pair`` fixture)."""
+    _, healthy = pair
+    blown_key = episode_keys(jnp.array([11], jnp.int32), 0)[0][0]
+    exploding = copy.copy(short_env)
+
+    def reset(rng):
+        state = short_env.reset(rng)
+        qvel = jnp.where(jnp.all(rng == blown_key), 1e30, state.data.qvel)
+        return state.replace(data=state.data.replace(qvel=qvel))
+
+    exploding.reset = reset
+    rollouts = compile_evaluation(exploding, runner, 2, over_seeds="vmap")(runner, [3, 11], sampler_rng_seed=5)
+    results = summary(rollouts, short_env, task="keyboard", variant="tfdp", sampler="ddpm")
+    assert results["episodes"][1]["failure"] == {"reason": "unstable physics", "stage": 0}
+    assert results["episodes"][1]["steps"] == 1 and results["failures"]["unstable physics"] == 1
+    assert int(rollouts.metrics["physics_nan"][0]) == 0 and np.all(np.isfinite(rollouts.tcp_path))
+    for name in ("success", "failed", "stage", "events", "event_count", "steps"):
+        np.testing.assert_array_equal(rollouts.__dict__[name][0], healthy.__dict__[name][0], err_msg=name)
+    np.testing.assert_allclose(rollouts.tcp_path[0], healthy.tcp_path[0], atol=1e-5)
+    np.testing.assert_allclose(rollouts.actions[0], healthy.actions[0], atol=1e-5)
 
 
 @struct.dataclass
@@ -253,6 +281,61 @@ def test_the_cli_evaluates_a_checkpoint_and_writes_consistent_results(tmp_path, 
     assert [e["seed"] for e in results["episodes"]] == [3] and results["checkpoint_step"] == 0
     assert all(e["failure"]["reason"] == "time limit" for e in results["episodes"])
     assert (out / "trajectories.png").exists()
+
+
+@pytest.fixture
+def run_folder(tmp_path, runner):
+    """A run folder holding the smoke runner's initial parameters as its step-0 checkpoint."""
+    from tfdp_jax.training import (TrainConfig, checkpoint_manager, create_train_state, save_state,
+                                   write_run_files)
+
+    run = str(tmp_path / "run")
+    config = TrainConfig(batch_size=2, num_steps=1)
+    write_run_files(run, runner.policy, config)
+    save_state(checkpoint_manager(run, config), create_train_state(runner.policy, config))
+    return run
+
+
+@pytest.fixture
+def precomputed(pair, monkeypatch):
+    """The CLI's evaluation answered by the ``pair`` fixture's rollouts of seeds 3 and 11 (the
+    rollout itself is tested above; this leaves what the CLI does with its results)."""
+    import tfdp_jax.eval
+
+    _, rollouts = pair
+    monkeypatch.setattr(tfdp_jax.eval, "compile_evaluation",
+                        lambda env, runner, num_seeds, **options: lambda *args: rollouts)
+    return ["--eval-seeds", "3,11", "--max-steps", str(SHORT_STEPS)]
+
+
+def test_without_matplotlib_the_results_are_written_and_one_line_names_the_extra(run_folder, precomputed,
+                                                                                 tmp_path, monkeypatch, capsys):
+    from experiments.evaluate import main
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ModuleNotFoundError
+    out = tmp_path / "eval"
+    assert main(["--checkpoint", run_folder, *precomputed, "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["seeds"] == [3, 11] and results["success"] == [False, False]
+    assert results["files"] == {"results": str(out / "results.json")}
+    assert not (out / "trajectories.png").exists()
+    skipped = [line for line in capsys.readouterr().err.splitlines() if "skipped" in line]
+    assert skipped == ["skipped the trajectories (matplotlib is missing: pip install -e '.[viz]')"]
+
+
+def test_a_full_disk_at_the_results_still_reports_the_numbers(run_folder, precomputed, tmp_path,
+                                                              monkeypatch, capsys):
+    import experiments.evaluate
+
+    def disk_full(data, path):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(experiments.evaluate, "_write_json", disk_full)
+    out = tmp_path / "eval"
+    assert experiments.evaluate.main(["--checkpoint", run_folder, *precomputed, "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert f"could not write {out / 'results.json'} (No space left on device)" in err
+    assert "the results were: keyboard tfdp ddpm(20 steps): 0/2 successes" in err
 
 
 @struct.dataclass
