@@ -63,3 +63,13 @@ def renamed(parser: argparse.ArgumentParser, **replacements: str) -> None:
 def by_preset(presets: dict, value) -> str:
     """'paper 40000, quick 3000, smoke 50': a field's default in each preset, for help strings."""
     return ", ".join(f"{name} {value(preset)}" for name, preset in sorted(presets.items()))
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Appends '(default: X)' only where the help does not say the default itself and X is
+    not None (a None default means 'the preset's' or 'the run's', which the help spells out)."""
+
+    def _get_help_string(self, action):
+        if action.default is None or "default:" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)

@@ -21,7 +21,7 @@ import sys
 import time
 from typing import Callable, Sequence
 
-from experiments.cli import parse_seeds, renamed
+from experiments.cli import HelpFormatter, parse_seeds, renamed
 from experiments.progress import ProgressBar
 from tfdp_jax.diffusion import KINDS
 from tfdp_jax.sim.tasks import TASKS
@@ -219,7 +219,7 @@ def summary_line(results: dict) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     formatter_class=HelpFormatter)
     parser.add_argument("--checkpoint", required=True, help="training run folder")
     parser.add_argument("--eval-seeds", default="12", help="'12' (seeds 0-11), '0-23' or '1,5,7'")
     parser.add_argument("--sampler", default=None, choices=KINDS, help="default: the trained one")

@@ -26,7 +26,7 @@ import time
 import jax
 import numpy as np
 
-from experiments.cli import parse_seeds
+from experiments.cli import HelpFormatter, parse_seeds
 from experiments.evaluate import with_sampler
 from experiments.progress import ProgressBar
 from tfdp_jax.diffusion import KINDS
@@ -212,7 +212,7 @@ def format_table(results: dict) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     formatter_class=HelpFormatter)
     parser.add_argument("--checkpoint", required=True, help="training run folder")
     parser.add_argument("--data", default=None,
                         help="demonstrations to compare with (default: the run's training data)")

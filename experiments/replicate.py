@@ -18,7 +18,7 @@ import os
 import sys
 
 from experiments import train
-from experiments.cli import parse_seeds, renamed
+from experiments.cli import HelpFormatter, parse_seeds, renamed
 from tfdp_jax.diffusion import KINDS
 from tfdp_jax.policy import PRESETS as POLICY_PRESETS
 from tfdp_jax.policy import VARIANTS
@@ -64,7 +64,7 @@ def finished_results(run_dir: str, seeds: list[int]) -> dict | None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     formatter_class=HelpFormatter)
     parser.add_argument("--task", default="keyboard", choices=sorted(TASKS))
     parser.add_argument("--variants", default="dp,tfdp",
                         help=f"comma-separated, from {','.join(VARIANTS)}")

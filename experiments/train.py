@@ -28,7 +28,7 @@ import sys
 
 import jax
 
-from experiments.cli import by_preset, parse_seeds, renamed
+from experiments.cli import HelpFormatter, by_preset, parse_seeds, renamed
 from experiments.evaluate import run_evaluation, summary_line
 from experiments.progress import ProgressBar
 from tfdp_jax.data import load_dataset
@@ -53,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
         return f"the preset's: {by_preset(TRAIN_PRESETS, value)}"
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     formatter_class=HelpFormatter)
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--data", help="dataset folder (episode_NNN.npz + meta.json)")
     source.add_argument("--task", choices=sorted(TASKS),
