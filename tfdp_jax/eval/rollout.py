@@ -14,9 +14,8 @@ as a ``lax.scan`` over control steps of one episode, ``vmap``ped over seeds on a
 On the CPU the episodes run one after the other as ONE ``lax.scan`` of N x T control steps
 (``over_seeds='scan'``; step k is control step k mod T of episode k // T, which resets at its
 first step), still one compiled program. Both alternatives are far slower there: MJX under
-``vmap`` (2.6 s per episode-step at N = 4 on the 2-core development machine, 36 ms at N = 1), and
-a ``lax.map`` over seeds of the per-episode scan (257 ms per episode-step: XLA:CPU runs the
-physics ~7x slower in the nested loop). ``over_seeds`` overrides the choice. Under ``vmap`` the
+``vmap``, and a ``lax.map`` over seeds of the per-episode scan (XLA:CPU runs the physics several
+times slower in the nested loop; the timings are in ``benchmarks/RESULTS.md``). ``over_seeds`` overrides the choice. Under ``vmap`` the
 runner's step counter starts at 0 in every episode and advances by one per step, so ``vmap``
 leaves it unbatched and the runner's re-planning ``lax.cond`` stays a branch that all seeds take
 together every n_action_steps, not a select that would run the policy at every step. A finished

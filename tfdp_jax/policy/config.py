@@ -161,10 +161,8 @@ QUICK = PolicyConfig(
     down_dims=(64, 128, 256), n_groups=8, step_embed_dim=64, num_train_steps=50, sampler="ddim",
     crop_fraction=1.0, rendering=TraceRendering(focus_floor=0.3))
 """A small policy sized to train in minutes on a CPU. It samples with DDIM-10 (the same
-epsilon network and loss as DDPM): DDPM-50 made a 24-seed evaluation take 20 minutes there. No
-random crop and a field floor of 0.3 (the focused global view keeps 30 % of the scene away from the
-trace): with these and the quick training preset, TF-DP's open-loop error on held-out
-demonstrations fell below holding still (``experiments/RESULTS.md``); which of the changes
-mattered is not measured."""
+epsilon network and loss as DDPM; DDPM's 50 steps make CPU evaluations slow). No random crop and a
+field floor of 0.3 (the focused global view keeps 30 % of the scene away from the trace): the
+evidence for these choices is in ``experiments/RESULTS.md``."""
 
 PRESETS = {"paper": PAPER, "smoke": SMOKE, "quick": QUICK}

@@ -18,9 +18,8 @@ lighting: a camera inside a geom sees lit walls). Normals are analytic, from the
 geom's frame: exact, cheap, and free of the silhouette artefacts of depth finite differences.
 
 Why not ``vmap(mjx.ray)`` over pixels: it intersects each ray with every geom through gathers and
-a concatenated argmin that XLA cannot fuse, and it gives no normals; on a 30-geom scene on CPU it
-was 4-6x slower than this renderer while doing less (``benchmarks/render_bench.py`` measures
-both). Here each geom is intersected with all pixels at once by closed-form, purely elementwise
+a concatenated argmin that XLA cannot fuse, and it gives no normals; it was slower than this renderer
+while doing less (``benchmarks/render_bench.py`` measures both; ``benchmarks/RESULTS.md``). Here each geom is intersected with all pixels at once by closed-form, purely elementwise
 arithmetic that also yields the Lambert term (the light is turned into the geom's frame, so
 normals never leave it), and a running nearest hit is carried over the geoms by one ``lax.scan``
 per geom type. Each scan step fuses into one loop over pixels, with no per-pixel gathers; the scan's carry also stops XLA from fusing the whole chain of geoms into every consumer

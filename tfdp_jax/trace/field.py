@@ -36,13 +36,10 @@ def gaussian_field(uv, valid, height: int, width: int, sigma,
       valid: bool[T]; invalid points (behind the camera, unfilled buffer slots) add nothing.
       height, width: the field's shape (static).
       sigma: the Gaussian's standard deviation in pixels, > 0.
-      precision: passed to the (H x T)(T x W) matmul. On CPU both choices are plain float32
-        (measured on a 2-core CPU: <= 2.5e-6 relative per pixel against float64, T <= 1000).
+      precision: passed to the (H x T)(T x W) matmul. On CPU both choices are plain float32.
         On GPU, ``DEFAULT`` lets the product run in TF32 (10-bit mantissa): expected ~1e-3
-        relative error; ``HIGHEST`` keeps float32: expected ~1e-6. A first check on one H100
-        (jax 0.11.2, 128 x 128, T in {300, 1000}) measured <= 8.4e-4 per pixel for DEFAULT and
-        <= 2.5e-6 for HIGHEST; the GPU benchmark issue should confirm these and their cost.
-        HIGHEST is the default because the product is small (H·T·W = 4.9 M multiply-adds at
+        relative error; ``HIGHEST`` keeps float32: expected ~1e-6 (the measured errors are in
+        ``benchmarks/RESULTS.md``, "Measurements behind the docstrings"). HIGHEST is the default because the product is small (H·T·W = 4.9 M multiply-adds at
         128 x 128, T = 300) next to the T·(H + W) exponentials, launch and memory traffic, so full
         precision should cost little, and the field feeds an image encoder trained on it.
 

@@ -64,8 +64,7 @@ def trace_image(uv, valid, height: int, width: int, thickness=1.0,
 
     Cost: T·H·W point-segment distances (about 15 flops each), consumed by one argmin over the
     T segments that XLA fuses with them, so memory stays O(H·W + T) (0.3 MB of temporaries for
-    T = 600 at 128 x 128; ~0.1 s per image on a busy 2-core CPU, 44 µs on one H100, 19 µs per
-    image in a vmapped batch of 64, first measurements). Not meant to be differentiated.
+    T = 600 at 128 x 128; timings in ``benchmarks/RESULTS.md``). Not meant to be differentiated.
 
     Args:
       uv: float[T, 2] trace points (u = column, v = row; pixel centres at integers).

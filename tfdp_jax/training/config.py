@@ -84,10 +84,8 @@ SMOKE = TrainConfig(batch_size=8, num_steps=50, warmup_steps=10, checkpoint_ever
 
 QUICK = TrainConfig(batch_size=8, num_steps=3000, warmup_steps=100, learning_rate=1e-3,
                     checkpoint_every=500, log_every=20)
-"""A CPU run with the quick policy preset: 0.4 s (dp) to 0.5 s (tfdp) per step on the 2-core
-machine, so ~20-25 min of training. With 3000 steps at 1e-3, TF-DP's executed actions were 2.9 cm
-off held-out demonstrations against 4.0 cm for holding still; at step 2000 of the same run (not yet
-annealed) 4.05 cm, and the earlier 2000 steps at 3e-4 were worse than holding still
-(``experiments/RESULTS.md``)."""
+"""A CPU run with the quick policy preset, sized to train in tens of minutes there (its step times
+are in ``benchmarks/RESULTS.md``, how its length and learning rate were chosen in
+``experiments/RESULTS.md``)."""
 
 PRESETS = {"paper": PAPER, "smoke": SMOKE, "quick": QUICK}
