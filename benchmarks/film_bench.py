@@ -24,7 +24,7 @@ import jax.numpy as jnp
 from benchmarks.timing import compile_seconds, report, run_meta, save_rows, time_call
 from tfdp_jax.diffusion import make_sampler
 from tfdp_jax.models import ConditionalUnet1D
-from tfdp_jax.policy import PRESETS
+from tfdp_jax.presets import PRESETS
 
 ACTION_DIM = 4
 CONDITION_WIDTH = {"paper": 6336, "quick": 1632, "smoke": 3 * (4 * 16 + 16)}
@@ -32,7 +32,7 @@ CONDITION_WIDTH = {"paper": 6336, "quick": 1632, "smoke": 3 * (4 * 16 + 16)}
 
 
 def bench(preset: str, sampler_kind: str, rounds: int) -> dict:
-    config = PRESETS[preset]
+    config = PRESETS[preset].policy
     unet = ConditionalUnet1D(down_dims=config.down_dims, kernel_size=config.kernel_size,
                              n_groups=config.n_groups, step_embed_dim=config.step_embed_dim)
     sampler = make_sampler(sampler_kind, config.num_train_steps)

@@ -28,7 +28,8 @@ import jax
 
 from tfdp_jax.data import load_dataset
 from tfdp_jax.data.synthetic import write_synthetic_dataset
-from tfdp_jax.policy import PRESETS, Policy
+from tfdp_jax.policy import Policy
+from tfdp_jax.presets import PRESETS
 from tfdp_jax.training import TrainConfig, create_train_state, make_train_step, replicate
 
 VARIANTS = ("dp", "tfdp_trace", "tfdp", "dp_histact")
@@ -69,7 +70,7 @@ def card_peak_flops(device, dtype: str) -> float | None:
 
 
 def bench_variant(variant, args, dataset, devices) -> dict:
-    policy_config = dataclasses.replace(PRESETS[args.preset], variant=variant, dtype=args.dtype,
+    policy_config = dataclasses.replace(PRESETS[args.preset].policy, variant=variant, dtype=args.dtype,
                                         sampler=args.sampler)
     policy = Policy.for_dataset(policy_config, dataset)
     config = TrainConfig(batch_size=args.batch, num_steps=10_000)
@@ -129,7 +130,7 @@ def main(argv=None) -> int:
     devices = jax.local_devices()[:args.devices]
     with tempfile.TemporaryDirectory() as folder:
         write_synthetic_dataset(folder, (args.frames, args.frames), args.image_size)
-        dataset = load_dataset(folder, PRESETS[args.preset].rendering)
+        dataset = load_dataset(folder, PRESETS[args.preset].policy.rendering)
     print(f"{devices[0].device_kind} x{len(devices)}; preset {args.preset}, batch {args.batch}, "
           f"{args.image_size}x{args.image_size}, {args.dtype}, {args.sampler}, {args.steps} steps")
     print(f"{'variant':<11} {'obs':>3} {'params':>11} {'compile s':>9} {'step ms':>9} "

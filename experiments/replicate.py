@@ -20,8 +20,8 @@ import sys
 from experiments import train
 from experiments.cli import HelpFormatter, parse_seeds, renamed
 from tfdp_jax.diffusion import KINDS
-from tfdp_jax.policy import PRESETS as POLICY_PRESETS
 from tfdp_jax.policy import VARIANTS
+from tfdp_jax.presets import PRESETS
 from tfdp_jax.sim.tasks import TASKS
 
 
@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"comma-separated, from {','.join(VARIANTS)}")
     parser.add_argument("--eval-seeds", default="24",
                         help="evaluation trials of every variant: '24' (seeds 0-23), '0-23' or '1,5,7'")
-    parser.add_argument("--preset", default=None, choices=sorted(POLICY_PRESETS),
+    parser.add_argument("--preset", default=None, choices=sorted(PRESETS),
                         help="policy / training preset (default: experiments.train's, by backend)")
     parser.add_argument("--sampler", default=None, choices=KINDS,
                         help="generative core (default: the preset's)")

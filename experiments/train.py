@@ -35,22 +35,21 @@ from tfdp_jax.data import load_dataset
 from tfdp_jax.data.episode import read_meta
 from tfdp_jax.diffusion import KINDS
 from tfdp_jax.policy import VARIANTS
-from tfdp_jax.policy import PRESETS as POLICY_PRESETS
 from tfdp_jax.policy.config import DTYPES
+from tfdp_jax.presets import PRESETS, Preset, override
 from tfdp_jax.sim.tasks import TASKS
-from tfdp_jax.training import PRESETS as TRAIN_PRESETS
 from tfdp_jax.training import (CheckpointWriteError, NonFiniteLossError, record_training_data,
-                               recorded_training_data, run_lock, train)
+                               recorded_training_data, refuse_existing_run, run_lock, train)
 
 SMOKE_EPISODES, SMOKE_EVAL_SEEDS = 1, "1"
 
 
 def build_parser() -> argparse.ArgumentParser:
     def preset(value) -> str:
-        return f"the preset's: {by_preset(POLICY_PRESETS, value)}"
+        return f"the preset's: {by_preset(PRESETS, lambda p: value(p.policy))}"
 
     def train_preset(value) -> str:
-        return f"the preset's: {by_preset(TRAIN_PRESETS, value)}"
+        return f"the preset's: {by_preset(PRESETS, lambda p: value(p.train))}"
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=HelpFormatter)
@@ -61,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--variant", default="tfdp", choices=VARIANTS)
     parser.add_argument("--sampler", default=None, choices=KINDS,
                         help=f"generative core (default: {preset(lambda p: p.sampler)})")
-    parser.add_argument("--preset", default=None, choices=sorted(POLICY_PRESETS),
+    parser.add_argument("--preset", default=None, choices=sorted(PRESETS),
                         help="network and optimisation sizes (default: 'paper' on an accelerator, "
                              "'quick' on a CPU)")
     parser.add_argument("--devices", type=int, default=None, help="devices to split the batch over (default: all)")
@@ -88,6 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"steps between reports (default: {train_preset(lambda c: c.log_every)})")
     parser.add_argument("--checkpoint-every", type=int, default=None,
                         help=f"steps between checkpoints (default: {train_preset(lambda c: c.checkpoint_every)})")
+    parser.add_argument("--set", nargs="+", action="extend", default=[], metavar="PART.FIELD=VALUE",
+                        help="any configuration field, after the other flags, e.g. "
+                             "policy.n_action_steps=8 train.learning_rate=3e-4 "
+                             "policy.rendering.focus_floor=0.3 (tfdp_jax.presets)")
     parser.add_argument("--seed", type=int, default=0, help="the training seed")
     parser.add_argument("--out", default=None,
                         help="run folder (default: runs/[<task>_]<variant>_<sampler>_seed<S>)")
@@ -134,21 +137,22 @@ def _given(**values) -> dict:
 
 
 def build_configs(args: argparse.Namespace):
-    """(PolicyConfig, TrainConfig) of the preset with the flags applied."""
-    policy = POLICY_PRESETS[args.preset]
+    """(PolicyConfig, TrainConfig) of the preset with the flags applied, then ``--set``."""
+    policy = PRESETS[args.preset].policy
     rendering = policy.rendering
     if args.field_floor is not None:
         rendering = dataclasses.replace(rendering, focus_floor=args.field_floor)
     policy = dataclasses.replace(policy, variant=args.variant, rendering=rendering, **_given(
         sampler=args.sampler, dtype=args.dtype, crop_fraction=args.crop_fraction,
         n_action_steps=args.n_action_steps))
-    config = TRAIN_PRESETS[args.preset]
+    config = PRESETS[args.preset].train
     if args.train_steps is not None:
         config = dataclasses.replace(config, num_steps=args.train_steps, epochs=None)
     config = dataclasses.replace(config, seed=args.seed, **_given(
         epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.learning_rate,
         log_every=args.log_every, checkpoint_every=args.checkpoint_every))
-    return policy, config
+    preset = override(Preset(policy, config), args.set)
+    return preset.policy, preset.train
 
 
 def run_training(args: argparse.Namespace, data_dir: str, evaluation=None):
@@ -159,7 +163,9 @@ def run_training(args: argparse.Namespace, data_dir: str, evaluation=None):
     """
     policy_config, config = build_configs(args)
     out = run_folder(args)
-    if args.resume:
+    if not args.resume:  # before anything is written into the folder
+        refuse_existing_run(out, config)
+    else:
         recorded = recorded_training_data(out)
         if recorded is not None and recorded != os.path.abspath(data_dir):
             raise ValueError(f"{out}: --resume continues a run trained on {recorded}, not on "
@@ -208,9 +214,9 @@ def run_folder(args: argparse.Namespace) -> str:
     """``--out``, or runs/[<task>_]<variant>_<sampler>_seed<S>."""
     if args.out:
         return args.out
+    policy, config = build_configs(args)
     prefix = f"{args.task}_" if args.task else ""
-    sampler = args.sampler or POLICY_PRESETS[args.preset].sampler
-    return os.path.join("runs", f"{prefix}{args.variant}_{sampler}_seed{args.seed}")
+    return os.path.join("runs", f"{prefix}{policy.variant}_{policy.sampler}_seed{config.seed}")
 
 
 def curve_epochs(args: argparse.Namespace) -> list[float]:
@@ -246,7 +252,7 @@ def task_dataset(args: argparse.Namespace) -> str:
     configuration is cached."""
     from tfdp_jax.sim.demos import collect_demos, config_record
 
-    image_size = args.image_size or POLICY_PRESETS[args.preset].image_size
+    image_size = args.image_size or build_configs(args)[0].image_size
     paper_episodes = TASKS[args.task].demonstrations
     episodes = args.episodes or (SMOKE_EPISODES if args.preset == "smoke" else paper_episodes)
     data_dir = os.path.join(args.data_root, f"{args.task}_{image_size}px_seed{args.seed}")

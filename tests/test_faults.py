@@ -194,6 +194,24 @@ def test_a_renamed_flag_names_its_replacement(main, flags, old, new, capsys):
     assert f"{old} was renamed: use {new}" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("assignment, message", [
+    ("policy.n_action_steps=8.5", "n_action_steps must be an int, got '8.5'"),
+    ("train.learning_rate=fast", "learning_rate must be a float, got 'fast'"),
+    ("policy.clip_sample=maybe", "clip_sample must be true or false, got 'maybe'"),
+    ("policy.nope=1", "PolicyConfig has no field 'nope' (its fields: clip_sample, crop_fraction,"),
+    ("policy.rendering=1", "rendering is a group; set one of its fields (field_sigma,"),
+    ("model.depth=3", "Preset has no field 'model' (its fields: policy, train)"),
+    ("n_action_steps", "must look like part.field=value"),
+    ("policy.n_action_steps=9", "horizon must be >= n_obs_steps + n_action_steps - 1 = 11, got 8"),
+    ("train.batch_size=0", "batch_size must be a positive int, got 0"),
+])
+def test_a_bad_set_names_the_assignment_and_what_was_expected(assignment, message, tmp_path, capsys):
+    args = train.parse_args(["--data", str(tmp_path), "--preset", "quick", "--set", assignment])
+    assert train.run(args) == (2, None)  # before any folder is made or anything loads
+    err = capsys.readouterr().err
+    assert err.startswith("error: --set ") and assignment in err and message in err
+
+
 # ---------------------------------------------------------------- run folders and training
 
 
@@ -243,10 +261,20 @@ def test_resuming_with_another_variant_or_recipe_lists_every_difference(finished
     assert "train.learning_rate: saved 0.001, now 0.0003" in message
 
 
-def test_training_afresh_into_a_run_folder_is_refused(finished_run, dataset):
+def test_training_afresh_into_a_run_folder_is_refused_before_anything_is_written(finished_run, dataset,
+                                                                                   tmp_path, capsys):
     with pytest.raises(RunFolderError, match=r"holds the checkpoints of a run \(up to step 6\); resume it"):
         train_loop(POLICY, dataset, finished_run, SHORT_RUN)
-    assert checkpoint_manager(finished_run, SHORT_RUN).latest_step() == 6  # untouched
+    run = _copy(finished_run, tmp_path)
+    with open(os.path.join(run, "metrics.jsonl"), "w") as f:
+        f.write('{"step": 6}\n')
+    before = {name: open(os.path.join(run, name)).read()
+              for name in ("metrics.jsonl", "training_data.json", "policy_config.json")}
+    other = write_synthetic_dataset(str(tmp_path / "other"), (5,), 32)
+    code, _ = train.run(train.parse_args(["--data", other, "--preset", "smoke", "--out", run]))
+    assert code == 2 and f"{run}: holds the checkpoints of a run (up to step 6)" in capsys.readouterr().err
+    assert {name: open(os.path.join(run, name)).read() for name in before} == before
+    assert checkpoint_manager(run, SHORT_RUN).latest_step() == 6
 
 
 def test_resuming_on_other_data_names_both_folders(finished_run, dataset_dir, tmp_path, capsys):

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from experiments import train
-from tfdp_jax.training import PRESETS
+from tfdp_jax.presets import PRESETS
 
-SMOKE = PRESETS["smoke"]
+SMOKE = PRESETS["smoke"].train
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,8 @@ import pytest
 
 from tfdp_jax.data import load_dataset, render_episode_views, window_indices
 from tfdp_jax.data.synthetic import write_synthetic_dataset
-from tfdp_jax.policy import (PAPER, PRESETS, SEED_AXES, SMOKE, VARIANT_STREAMS, Normalizer, Policy,
+from tfdp_jax.presets import PRESETS
+from tfdp_jax.policy import (PAPER, SEED_AXES, SMOKE, VARIANT_STREAMS, Normalizer, Policy,
                              PolicyConfig, Runner)
 
 IMAGE_STREAMS = ("global", "side", "wrist", "trace", "focused_global")
@@ -33,7 +34,8 @@ def test_paper_defaults_and_variant_windows():
     assert histact.obs_steps == 8 and histact.prediction_horizon == 12  # 8 + 4 - 1 -> 12
     assert PAPER.obs_steps == 3 and PAPER.prediction_horizon == 8
     assert PAPER.rendering.sigma_pixels(64) == PAPER.rendering.sigma_pixels(128) / 2
-    assert set(PRESETS) >= {"paper", "smoke", "quick"}
+    assert set(PRESETS) == {"paper", "smoke", "quick"} and PRESETS["paper"].policy == PAPER
+    assert PRESETS["smoke"].policy == SMOKE and PRESETS["smoke"].train.num_steps == 50
     assert PolicyConfig.from_json(SMOKE.to_json()) == SMOKE
 
 

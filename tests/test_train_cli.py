@@ -68,3 +68,18 @@ def test_recollecting_into_a_folder_removes_the_older_collections_extra_episodes
         (tmp_path / name).write_text("x")
     remove_stale_episodes(str(tmp_path), 2)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["episode_000.npz", "episode_001.npz", "meta.json", "notes.txt"]
+
+
+def test_set_reaches_any_field_of_both_halves_of_the_preset_together():
+    policy, config = _configs("--preset", "quick", "--learning-rate", "1e-2", "--set",
+                              "policy.horizon=12", "policy.n_action_steps=8", "train.learning_rate=3e-4",
+                              "policy.rendering.focus_floor=0.5", "policy.down_dims=32,64,128",
+                              "policy.clip_sample=false", "train.epochs=none", "--set", "train.seed=4")
+    assert (policy.horizon, policy.n_action_steps, policy.down_dims, policy.clip_sample) == (
+        12, 8, (32, 64, 128), False)
+    assert policy.rendering.focus_floor == 0.5 and policy.rendering.field_sigma == 8.0
+    assert (config.learning_rate, config.epochs, config.seed) == (3e-4, None, 4)  # --set comes last
+    assert (policy.image_size, config.batch_size, config.num_steps) == (64, 8, 3000)  # quick's, kept
+    # the run folder is named by the configuration --set made
+    args = train.parse_args(["--task", "keyboard", "--preset", "quick", "--set", "policy.sampler=flow"])
+    assert train.run_folder(args) == "runs/keyboard_tfdp_flow_seed0"

@@ -1,4 +1,5 @@
-"""The policy's configuration: one frozen dataclass with the paper's values as defaults, and presets.
+"""The policy's configuration: one frozen dataclass with the paper's values as defaults, and the
+policy halves of the presets (``tfdp_jax.presets`` pairs them with their training halves).
 
 Variants (paper, "Methods for Comparison"), all built from the same episode data:
 
@@ -164,5 +165,3 @@ QUICK = PolicyConfig(
 epsilon network and loss as DDPM; DDPM's 50 steps make CPU evaluations slow). No random crop and a
 field floor of 0.3 (the focused global view keeps 30 % of the scene away from the trace): the
 evidence for these choices is in ``experiments/RESULTS.md``."""
-
-PRESETS = {"paper": PAPER, "smoke": SMOKE, "quick": QUICK}

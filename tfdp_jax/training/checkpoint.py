@@ -149,6 +149,15 @@ def checkpoint_manager(out_dir: str, config: TrainConfig) -> ocp.CheckpointManag
                                  options=options)
 
 
+def refuse_existing_run(out_dir: str, config: TrainConfig) -> None:
+    """Raises RunFolderError if ``out_dir`` holds a run's checkpoints (a fresh run there would mix
+    its checkpoints and files with the other run's)."""
+    latest = checkpoint_manager(out_dir, config).latest_step()
+    if latest is not None:
+        raise RunFolderError(f"{out_dir}: holds the checkpoints of a run (up to step {latest}); "
+                             "resume it, or train into another folder")
+
+
 def save_state(manager: ocp.CheckpointManager, state: TrainState) -> None:
     """Saves an (unreplicated) TrainState under its step."""
     manager.save(int(state.step), args=ocp.args.StandardSave(state), force=True)

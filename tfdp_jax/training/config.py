@@ -87,5 +87,3 @@ QUICK = TrainConfig(batch_size=8, num_steps=3000, warmup_steps=100, learning_rat
 """A CPU run with the quick policy preset, sized to train in tens of minutes there (its step times
 are in ``benchmarks/RESULTS.md``, how its length and learning rate were chosen in
 ``experiments/RESULTS.md``)."""
-
-PRESETS = {"paper": PAPER, "smoke": SMOKE, "quick": QUICK}

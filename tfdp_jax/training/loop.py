@@ -23,7 +23,8 @@ import numpy as np
 from tfdp_jax.data import Dataset
 from tfdp_jax.policy import Policy, PolicyConfig
 from tfdp_jax.training.checkpoint import (RunFolderError, checkpoint_manager, read_run_files,
-                                          restore_latest, save_state, set_aside, write_run_files)
+                                          refuse_existing_run, restore_latest, save_state, set_aside,
+                                          write_run_files)
 from tfdp_jax.training.config import TrainConfig
 from tfdp_jax.training.state import TrainState, create_train_state
 from tfdp_jax.training.step import make_train_step, replicate
@@ -62,7 +63,7 @@ def _saved_policy(out_dir: str, policy: Policy, config: TrainConfig) -> Policy:
                    for f in dataclasses.fields(old) if getattr(old, f.name) != getattr(new, f.name)]
     if differences:
         raise RunFolderError(f"{out_dir}: resuming continues a run with its own configuration; "
-                         f"differences: {'; '.join(differences)}")
+                             f"differences: {'; '.join(differences)}")
     return saved
 
 
@@ -112,10 +113,8 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     resuming = resume and manager.latest_step() is not None
     if resuming:
         policy = _saved_policy(out_dir, policy, config)
-    elif manager.latest_step() is not None:
-        raise RunFolderError(f"{out_dir}: holds the checkpoints of a run (up to step "
-                             f"{manager.latest_step()}); resume it, or train into another folder")
     else:
+        refuse_existing_run(out_dir, config)
         write_run_files(out_dir, policy, config)
     train_step = make_train_step(policy.config, policy.action_dim, config, devices)
     state = create_train_state(policy, config)
