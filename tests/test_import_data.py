@@ -299,7 +299,7 @@ def test_each_format_trains_with_the_smoke_preset(imported, tmp_path):
     The three datasets have the same shapes, so the programs compile once."""
     _, out = imported
     run = str(tmp_path / "run")
-    assert train.main(["--data", out, "--preset", "smoke", "--steps", "3", "--out", run]) == 0
+    assert train.main(["--data", out, "--preset", "smoke", "--train-steps", "3", "--out", run]) == 0
     with open(os.path.join(run, "metrics.jsonl")) as f:
         records = [json.loads(line) for line in f]
     assert records[-1]["step"] == 3 and all(np.isfinite(r["loss"]) for r in records)

@@ -27,10 +27,10 @@ def test_recipe_flags_override_the_preset_and_nothing_else():
 
 
 def test_steps_replace_a_presets_epochs_and_cannot_be_given_with_them():
-    _, config = _configs("--preset", "quick", "--steps", "7")
+    _, config = _configs("--preset", "quick", "--train-steps", "7")
     assert (config.num_steps, config.epochs) == (7, None)
     with pytest.raises(SystemExit):
-        train.parse_args(["--task", "keyboard", "--steps", "7", "--epochs", "2"])
+        train.parse_args(["--task", "keyboard", "--train-steps", "7", "--epochs", "2"])
 
 
 @pytest.mark.parametrize("flags, message", [
@@ -71,11 +71,25 @@ def test_recollecting_into_a_folder_removes_the_older_collections_extra_episodes
 
 
 def test_the_gpu_preset_is_the_papers_networks_with_the_measured_recipe():
-    from tfdp_jax.policy import PRESETS as POLICY
-    from tfdp_jax.training import PRESETS as TRAIN
+    from tfdp_jax.presets import PRESETS
 
-    policy, config = POLICY["gpu"], TRAIN["gpu"]
-    paper = POLICY["paper"]
+    policy, config = PRESETS["gpu"].policy, PRESETS["gpu"].train
+    paper = PRESETS["paper"].policy
     assert (policy.trunk_widths, policy.down_dims, policy.num_train_steps) == (paper.trunk_widths, paper.down_dims, 100)
     assert (policy.sampler, policy.dtype, policy.crop_fraction, policy.rendering.focus_floor) == ("ddim", "bfloat16", 1.0, 0.3)
     assert (config.batch_size, config.learning_rate, config.epochs, config.warmup_steps) == (256, 3e-4, 150.0, 500)
+
+
+def test_set_reaches_any_field_of_both_halves_of_the_preset_together():
+    policy, config = _configs("--preset", "quick", "--learning-rate", "1e-2", "--set",
+                              "policy.horizon=12", "policy.n_action_steps=8", "train.learning_rate=3e-4",
+                              "policy.rendering.focus_floor=0.5", "policy.down_dims=32,64,128",
+                              "policy.clip_sample=false", "train.epochs=none", "--set", "train.seed=4")
+    assert (policy.horizon, policy.n_action_steps, policy.down_dims, policy.clip_sample) == (
+        12, 8, (32, 64, 128), False)
+    assert policy.rendering.focus_floor == 0.5 and policy.rendering.field_sigma == 8.0
+    assert (config.learning_rate, config.epochs, config.seed) == (3e-4, None, 4)  # --set comes last
+    assert (policy.image_size, config.batch_size, config.num_steps) == (64, 8, 3000)  # quick's, kept
+    # the run folder is named by the configuration --set made
+    args = train.parse_args(["--task", "keyboard", "--preset", "quick", "--set", "policy.sampler=flow"])
+    assert train.run_folder(args) == "runs/keyboard_tfdp_flow_seed0"

@@ -1,4 +1,5 @@
-"""The policy's configuration: one frozen dataclass with the paper's values as defaults, and presets.
+"""The policy's configuration: one frozen dataclass with the paper's values as defaults, and the
+policy halves of the presets (``tfdp_jax.presets`` pairs them with their training halves).
 
 Variants (paper, "Methods for Comparison"), all built from the same episode data:
 
@@ -161,11 +162,9 @@ QUICK = PolicyConfig(
     down_dims=(64, 128, 256), n_groups=8, step_embed_dim=64, num_train_steps=50, sampler="ddim",
     crop_fraction=1.0, rendering=TraceRendering(focus_floor=0.3))
 """A small policy sized to train in minutes on a CPU. It samples with DDIM-10 (the same
-epsilon network and loss as DDPM): DDPM-50 made a 24-seed evaluation take 20 minutes there. No
-random crop and a field floor of 0.3 (the focused global view keeps 30 % of the scene away from the
-trace): with these and the quick training preset, TF-DP's open-loop error on held-out
-demonstrations fell below holding still (``experiments/RESULTS.md``); which of the changes
-mattered is not measured."""
+epsilon network and loss as DDPM; DDPM's 50 steps make CPU evaluations slow). No random crop and a
+field floor of 0.3 (the focused global view keeps 30 % of the scene away from the trace): the
+evidence for these choices is in ``experiments/RESULTS.md``."""
 
 GPU = dataclasses.replace(PAPER, sampler="ddim", dtype="bfloat16", crop_fraction=1.0,
                           rendering=TraceRendering(focus_floor=0.3))
@@ -173,5 +172,3 @@ GPU = dataclasses.replace(PAPER, sampler="ddim", dtype="bfloat16", crop_fraction
 one GPU (with the 'gpu' training preset; ``experiments/RESULTS.md``): bfloat16 computation
 (float32 parameters), no random crop, field floor 0.3, and DDIM-10 sampling of the same
 100-step epsilon network (the paper's DDIM setting)."""
-
-PRESETS = {"paper": PAPER, "gpu": GPU, "smoke": SMOKE, "quick": QUICK}

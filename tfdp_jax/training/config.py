@@ -84,15 +84,11 @@ SMOKE = TrainConfig(batch_size=8, num_steps=50, warmup_steps=10, checkpoint_ever
 
 QUICK = TrainConfig(batch_size=8, num_steps=3000, warmup_steps=100, learning_rate=1e-3,
                     checkpoint_every=500, log_every=20)
-"""A CPU run with the quick policy preset: 0.4 s (dp) to 0.5 s (tfdp) per step on the 2-core
-machine, so ~20-25 min of training. With 3000 steps at 1e-3, TF-DP's executed actions were 2.9 cm
-off held-out demonstrations against 4.0 cm for holding still; at step 2000 of the same run (not yet
-annealed) 4.05 cm, and the earlier 2000 steps at 3e-4 were worse than holding still
-(``experiments/RESULTS.md``)."""
+"""A CPU run with the quick policy preset, sized to train in tens of minutes there (its step times
+are in ``benchmarks/RESULTS.md``, how its length and learning rate were chosen in
+``experiments/RESULTS.md``)."""
 
 GPU = TrainConfig(batch_size=256, learning_rate=3e-4, epochs=150.0, log_every=50)
 """The paper's 150 epochs at batch 256 and 3e-4 (the paper's 500 warm-up steps, cosine decay), for
 the paper's networks on one GPU: with the 'gpu' policy preset, the first recipe measured to solve
 the keyboard task (success and training time: ``experiments/RESULTS.md``)."""
-
-PRESETS = {"paper": PAPER, "gpu": GPU, "smoke": SMOKE, "quick": QUICK}
