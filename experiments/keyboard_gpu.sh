@@ -16,8 +16,20 @@
 #   bash experiments/keyboard_gpu.sh variants CROP FLOOR dp,dp_histact,tfdp_trace
 #       the other variants with the paper's networks and the same settings, side by side, into
 #       runs/replicate_keyboard_paper/<variant> (where experiments.replicate finds them).
+#   bash experiments/keyboard_gpu.sh long EPOCHS [VARIANT]
+#       one variant (default tfdp) with the 'gpu' preset (the settings above) for EPOCHS epochs,
+#       evaluated over 24 seeds every 50 epochs, into runs/keyboard_gpu_<variant>_<EPOCHS>ep.
 set -uo pipefail
-mode=$1 crop=$2 floor=$3
+mode=$1
+if [ "$mode" = long ]; then
+  epochs=$2 variant=${3:-tfdp}
+  curve=$(seq -s, 50 50 $((epochs - 1)))
+  export XLA_PYTHON_CLIENT_PREALLOCATE=false
+  exec python -m experiments.train --task keyboard --preset gpu --variant "$variant" --epochs "$epochs" \
+    ${curve:+--eval-epochs "$curve"} --eval-seeds 0-23 --checkpoint-every 1000000 \
+    --out "runs/keyboard_gpu_${variant}_${epochs}ep"
+fi
+crop=$2 floor=$3
 common="--task keyboard --image-size 128 --batch-size 256 --learning-rate 3e-4 --epochs 150
   --eval-epochs 50,100 --eval-seeds 0-23 --eval-sampler ddim --checkpoint-every 1000000
   --log-every 50 --crop-fraction $crop --field-floor $floor"
@@ -61,6 +73,6 @@ case $mode in
         > "runs/paper_$variant.log" 2>&1 &
     done
     ;;
-  *) echo "usage: $0 recipe|grid|variants CROP FLOOR [VARIANTS]" >&2; exit 2 ;;
+  *) echo "usage: $0 recipe|grid|variants CROP FLOOR [VARIANTS] | long EPOCHS [VARIANT]" >&2; exit 2 ;;
 esac
 wait
