@@ -3,7 +3,7 @@ an error naming the file, field, flag or value and what was expected, or is cont
 loses nothing. Entries already asserted elsewhere are listed in the README with their test.
 
 The training entries use tests/test_training.py's smoke policy, data and run length, so that
-their programs are persistent-cache hits.
+their programs can be persistent-cache hits.
 """
 
 import dataclasses
