@@ -283,13 +283,13 @@ def test_the_cli_evaluates_a_checkpoint_and_writes_consistent_results(tmp_path, 
     assert (out / "trajectories.png").exists()
 
 
-@pytest.fixture
-def run_folder(tmp_path, runner):
+@pytest.fixture(scope="module")
+def run_folder(tmp_path_factory, runner):
     """A run folder holding the smoke runner's initial parameters as its step-0 checkpoint."""
     from tfdp_jax.training import (TrainConfig, checkpoint_manager, create_train_state, save_state,
                                    write_run_files)
 
-    run = str(tmp_path / "run")
+    run = str(tmp_path_factory.mktemp("run"))
     config = TrainConfig(batch_size=2, num_steps=1)
     write_run_files(run, runner.policy, config)
     save_state(checkpoint_manager(run, config), create_train_state(runner.policy, config))

@@ -39,7 +39,7 @@ def test_results_json_is_consistent_with_its_episodes(smoke_run):
         written = json.load(f)
     assert written["task"] == "keyboard" and written["variant"] == "tfdp"
     assert written["sampler"] == "ddpm"
-    assert written["seeds"] == [int(s) for s in train.SMOKE_EVAL_SEEDS.split(",")]
+    assert train.SMOKE_EVAL_SEEDS == "1" and written["seeds"] == [0]  # one trial: seed 0
     episodes = written["episodes"]
     assert [e["seed"] for e in episodes] == written["seeds"]
     assert written["success"] == [e["success"] for e in episodes]
