@@ -23,6 +23,7 @@ from typing import Callable, Sequence
 
 from experiments.progress import ProgressBar
 from tfdp_jax.diffusion import KINDS
+from tfdp_jax.sim.disturbance import LEVELS as DISTURBANCE_LEVELS
 from tfdp_jax.sim.tasks import TASKS
 
 RESULTS, TRAJECTORIES = "results.json", "trajectories.png"
@@ -76,10 +77,10 @@ class PolicyEvaluator:
     def __init__(self, policy, seeds: Sequence[int], *, task: str = "keyboard",
                  max_steps: int | None = None, sampler_rng_seed: int = 0, video: bool = False,
                  progress: Callable[[str], None] | None = None, show_bar: bool = False,
-                 reset_keys=None):
+                 reset_keys=None, disturbance: int = 0):
         from tfdp_jax.sim import make_env
 
-        options = {"image_size": policy.config.image_size}
+        options = {"image_size": policy.config.image_size, "disturbance": disturbance}
         if max_steps is not None:
             options["max_steps"] = max_steps
         self.policy, self.seeds, self.task = policy, list(seeds), task
@@ -171,7 +172,7 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
                    steps: int | None = None, out_dir: str | None = None, video: bool = False,
                    progress: Callable[[str], None] | None = None, *, task: str = "keyboard",
                    max_steps: int | None = None, sampler_rng_seed: int = 0,
-                   show_bar: bool = False, demos: str | None = None) -> dict:
+                   show_bar: bool = False, demos: str | None = None, disturbance: int = 0) -> dict:
     """Evaluates the latest checkpoint of a run folder on ``seeds``; returns the results dict.
 
     Args:
@@ -188,6 +189,7 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
       demos: a folder of simulated demonstrations: episode i then starts from the scene of
         demonstration ``seeds[i]`` (``demo_reset_keys``), e.g. to check that a policy reproduces
         its own training demonstrations.
+      disturbance: the visual disturbance level of the scenes (``tfdp_jax.sim.disturbance``).
 
     Returns:
       ``tfdp_jax.eval.summary`` plus checkpoint, checkpoint_step (and demos) and the files written.
@@ -204,7 +206,7 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
         checkpoint_dir, f"eval_{policy.config.sampler}" + (f"_{steps}" if steps else ""))
     evaluator = PolicyEvaluator(policy, seeds, task=task, max_steps=max_steps,
                                 sampler_rng_seed=sampler_rng_seed, video=video, progress=report,
-                                show_bar=show_bar, reset_keys=reset_keys)
+                                show_bar=show_bar, reset_keys=reset_keys, disturbance=disturbance)
     provenance = {"demos": demos} if demos else {}
     return evaluator(params, out_dir, checkpoint=checkpoint_dir, checkpoint_step=checkpoint_step,
                      **provenance)
@@ -233,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--demos", default=None,
                         help="start from the scenes of these simulated demonstrations "
                              "(--seeds then index its episodes)")
+    parser.add_argument("--disturbance", type=int, default=0, choices=[0, *DISTURBANCE_LEVELS],
+                        help="visual disturbance level: distractors and clutter (0: none)")
     return parser
 
 
@@ -243,7 +247,8 @@ def main(argv=None) -> int:
         results = run_evaluation(args.checkpoint, seeds, args.sampler, args.steps, args.out, args.video,
                                  progress=lambda message: print(message, file=sys.stderr, flush=True),
                                  task=args.task, max_steps=args.max_steps,
-                                 sampler_rng_seed=args.sampler_seed, show_bar=True, demos=args.demos)
+                                 sampler_rng_seed=args.sampler_seed, show_bar=True, demos=args.demos,
+                                 disturbance=args.disturbance)
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

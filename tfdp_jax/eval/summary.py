@@ -47,7 +47,8 @@ def summary(rollouts: Rollouts, env, *, task: str, variant: str, sampler: str,
             sampler_steps: int | None = None) -> dict:
     """A dict for ``results.json``.
 
-    Keys: task, variant, sampler, sampler_steps, device (``device_description``), seeds, success
+    Keys: task, variant, sampler, sampler_steps, disturbance (the env's visual disturbance
+    level, ``EnvConfig.disturbance``), device (``device_description``), seeds, success
     (one bool per seed), success_rate (= mean(success)), stage (per seed), max_steps, episodes (per
     seed: seed, success, stage, events (names when the task names them), steps, failure), failures
     (count per reason), compile_seconds, run_seconds.
@@ -70,6 +71,7 @@ def summary(rollouts: Rollouts, env, *, task: str, variant: str, sampler: str,
                          "steps": steps[i], "failure": failure})
     return {
         "task": task, "variant": variant, "sampler": sampler, "sampler_steps": sampler_steps,
+        "disturbance": env.config.disturbance,
         "device": device_description(),
         "seeds": seeds, "success": success, "success_rate": float(np.mean(success)),
         "stage": stage, "max_steps": env.max_steps, "episodes": episodes, "failures": failures,

@@ -17,6 +17,11 @@ Everything is pure and shape-static, so ``reset`` and ``step`` run under ``jit``
 per-episode randomisation of fixed bodies lives in ``state.info`` and reaches the physics through
 ``model_of(state)`` (a copy of the MJX model with those bodies moved). Its options are a frozen
 dataclass derived from ``EnvConfig``.
+
+``EnvConfig.disturbance`` > 0 adds the paper's visual disturbances for evaluation
+(``tfdp_jax.sim.disturbance``): distractors and clutter drawn per reset, clear of the robot's base
+and of the task's ``keep_out`` regions, in the episode's model (``episode_model``) only, so the
+physics is that of the clean scene of the same key.
 """
 
 import abc
@@ -29,6 +34,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from tfdp_jax.sim import disturbance as disturbance_lib
 from tfdp_jax.sim import expert
 from tfdp_jax.sim.robot import controller as control
 from tfdp_jax.sim.robot import fr3, scene
@@ -48,6 +54,8 @@ class EnvConfig:
       workspace_low / workspace_high: the box (m, base frame) that TCP targets are clipped to.
       controller: the differential-IK gains.
       home_tolerance: how near home (m) the TCP must end (``Env.sequence_then_home``).
+      disturbance: the visual disturbance level, for evaluation (0: none;
+        ``tfdp_jax.sim.disturbance.LEVELS``).
     """
 
     max_steps: int = 180
@@ -58,6 +66,7 @@ class EnvConfig:
     workspace_high: tuple[float, float, float] = (0.75, 0.30, 0.55)
     controller: control.ControllerConfig = control.ControllerConfig()
     home_tolerance: float = 0.03
+    disturbance: int = 0
 
 
 @struct.dataclass
@@ -111,6 +120,13 @@ def sequence_progress(state: State, sequence: tuple[int, ...]) -> tuple[jax.Arra
     return stage, wrong
 
 
+def _descends_from(model: mujoco.MjModel, body: int, ancestor: int) -> bool:
+    """``body`` is ``ancestor`` or lies below it in the kinematic tree."""
+    while body != ancestor and body != 0:
+        body = model.body_parentid[body]
+    return body == ancestor
+
+
 class Env(abc.ABC):
     """Base class: the FR3 on the table, the controller, the cameras and the step loop.
 
@@ -124,6 +140,8 @@ class Env(abc.ABC):
       event_names: the names of the task's event codes (code ``i`` is ``event_names[i]``).
       home_tcp: float32[3], TCP position at the ready pose (episodes start and end there).
       action_low / action_high: float32[4], the workspace box of (x, y, z) and grip in [0, 1].
+      hand_reach: how far (m, in the table plane) the hand and fingers reach from the TCP.
+      distractors: the disturbance's slots in the model (``disturbance.Distractors``), or None.
     """
 
     camera_names = scene.CAMERA_NAMES
@@ -136,8 +154,14 @@ class Env(abc.ABC):
             raise ValueError(f"control_dt ({control_dt}) must be a whole multiple of timestep ({timestep})")
         if int(config.image_size) < 1:
             raise ValueError(f"image_size must be a positive int, got {config.image_size}")
+        levels = (0, *disturbance_lib.LEVELS)
+        if config.disturbance not in levels:
+            raise ValueError(f"disturbance must be one of {levels}, got {config.disturbance!r}")
         self.config = config
-        self.mj_model = scene.build_model(objects_xml, timestep=timestep)
+        self.mj_model = scene.build_model(objects_xml + disturbance_lib.scene_xml(config.disturbance),
+                                          timestep=timestep)
+        self.distractors = (disturbance_lib.Distractors.from_model(self.mj_model, config.disturbance)
+                            if config.disturbance else None)
         self.mjx_model = mjx.put_model(self.mj_model)
         self.arm = control.ArmIndex.from_model(self.mj_model)
         self.controller_config = config.controller
@@ -157,6 +181,11 @@ class Env(abc.ABC):
         self.home_tcp = home.site_xpos[self.arm.tcp_site].astype(np.float32)
         self.tool_rotation = home.site_xmat[self.arm.tcp_site].reshape(3, 3).astype(np.float32)
         self._camera_ids = {n: self.mj_model.camera(n).id for n in self.camera_names}
+        hand = self.mj_model.site_bodyid[self.arm.tcp_site]
+        in_hand = [g for g in range(self.mj_model.ngeom)
+                   if _descends_from(self.mj_model, self.mj_model.geom_bodyid[g], hand)]
+        self.hand_reach = float(max(np.linalg.norm(home.geom_xpos[g, :2] - self.home_tcp[:2])
+                                    + self.mj_model.geom_rbound[g] for g in in_hand))
 
     # ----------------------------------------------------------------------- task hooks
     def _reset_task(self, rng: jax.Array, data: mjx.Data) -> tuple[mjx.Data, dict]:
@@ -166,6 +195,19 @@ class Env(abc.ABC):
     def model_of(self, state_info: dict) -> mjx.Model:
         """The MJX model of one episode (fixed bodies moved by its randomisation)."""
         return self.mjx_model
+
+    def keep_out(self, state_info: dict) -> disturbance_lib.KeepOut:
+        """Where distractors must not stand in this episode: the task's objects and where the
+        hand reaches low. Default: the whole workspace box (``config.workspace_low/high``)."""
+        low, high = np.asarray(self.config.workspace_low[:2]), np.asarray(self.config.workspace_high[:2])
+        return disturbance_lib.KeepOut.box((low + high) / 2, (high - low) / 2)
+
+    def episode_model(self, state_info: dict) -> mjx.Model:
+        """The task's ``model_of`` with the episode's visual disturbance (if any) applied."""
+        model = self.model_of(state_info)
+        if self.distractors is None:
+            return model
+        return self.distractors.apply(model, state_info["disturbance"])
 
     def _after_substep(self, state: State) -> State:
         """Watches one physics substep (register events); default: nothing."""
@@ -194,7 +236,11 @@ class Env(abc.ABC):
             target=jnp.asarray(np.append(self.home_tcp, 1.0), jnp.float32),
             **task_info,
         )
-        model = self.model_of(info)
+        if self.distractors is not None:
+            keep_out = disturbance_lib.robot_keep_out(self.home_tcp) + self.keep_out(info)
+            info["disturbance"] = self.distractors.draw(
+                jax.random.fold_in(rng, disturbance_lib.STREAM), keep_out)
+        model = self.episode_model(info)
         data = mjx.camlight(model, mjx.kinematics(model, data))
         zero = jnp.zeros((), jnp.int32)
         return State(
@@ -232,7 +278,7 @@ class Env(abc.ABC):
             alpha = (k + 1.0) / self.substeps
             ctrl = s.data.ctrl.at[self.arm.arm_actuators].set(q_prev + alpha * (q_next - q_prev))
             ctrl = ctrl.at[self.arm.finger_actuators].set(fingers)
-            s = s.replace(data=mjx.step(self.model_of(s.info), s.data.replace(ctrl=ctrl)))
+            s = s.replace(data=mjx.step(self.episode_model(s.info), s.data.replace(ctrl=ctrl)))
             return self._after_substep(s), None
 
         # Unrolled: XLA:CPU runs a loop of physics steps nested in the caller's scan ~50x slower.
@@ -282,7 +328,7 @@ class Env(abc.ABC):
         """``(rgb uint8 (H, W, 3), depth float32 (H, W), geom_id int32 (H, W))`` seen by ``camera``."""
         from tfdp_jax.sim import render
 
-        return render.render(self.model_of(state.info), state.data, camera)
+        return render.render(self.episode_model(state.info), state.data, camera)
 
     def observe(self, state: State) -> dict:
         """dict(global, side, wrist: uint8 (H, W, 3); ee_pos: float32 (3,) = TCP position)."""

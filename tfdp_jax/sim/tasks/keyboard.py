@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tfdp_jax.sim import disturbance
 from tfdp_jax.sim import env as env_lib
 from tfdp_jax.sim import expert
 from tfdp_jax.sim.robot import fr3
@@ -64,6 +65,7 @@ SEQUENCE = (SPACE, DELETE, SPACE)
 BASE_HALF = (0.07, 0.16, 0.01)
 KEY_HALF_Z = 0.007
 KEY_REST_TOP = 2 * BASE_HALF[2] + 0.002 + 2 * KEY_HALF_Z  # resting key top above the table (m)
+OBJECT_CLEARANCE = 0.02  # m, distractors keep at least this far from the keyboard
 
 
 def keyboard_xml(config: KeyboardConfig) -> str:
@@ -128,6 +130,18 @@ class KeyboardEnv(env_lib.Env):
         m = self.mjx_model
         return m.replace(body_pos=m.body_pos.at[self._keyboard_body].set(pos),
                          body_quat=m.body_quat.at[self._keyboard_body].set(quat))
+
+    def keep_out(self, state_info):
+        """The keyboard (``OBJECT_CLEARANCE`` around it) and, around the space bar and delete, the
+        hand's reach beyond the expert's press points (which lie within ``waypoint_jitter`` of
+        the key's centre in x and y)."""
+        keys = self.key_centers(state_info)[:, :2]
+        reach = self.hand_reach + np.sqrt(2) * self.config.waypoint_jitter
+        board = disturbance.KeepOut.box(state_info["keyboard_xy"], BASE_HALF[:2],
+                                        state_info["keyboard_yaw"], OBJECT_CLEARANCE)
+        for key in (SPACE, DELETE):
+            board = board + disturbance.KeepOut.capsule(keys[key], keys[key], reach)
+        return board
 
     def key_centers(self, state_info) -> jax.Array:
         """float32[K, 3], world position of each key's resting top centre."""

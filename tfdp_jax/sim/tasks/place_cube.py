@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tfdp_jax.sim import disturbance
 from tfdp_jax.sim import env as env_lib
 from tfdp_jax.sim import expert, objects
 
@@ -103,6 +104,15 @@ class PlaceCubeEnv(env_lib.Env):
         data = self.cube.placed(data.replace(mocap_pos=mocap), marks[CENTRE])
         info = dict(mark_xy=marks, cube_lifted=jnp.zeros((), bool), cube_off=jnp.zeros((), bool))
         return data, info
+
+    def keep_out(self, state_info):
+        """The floor along the marks, right to centre to left, as far as the hand reaches from
+        the expert's grasp points (within ``waypoint_jitter`` of each mark): it covers the marks,
+        the cube and the way it is carried."""
+        marks = state_info["mark_xy"]
+        reach = self.hand_reach + np.sqrt(2) * self.config.waypoint_jitter
+        return (disturbance.KeepOut.capsule(marks[RIGHT], marks[CENTRE], reach)
+                + disturbance.KeepOut.capsule(marks[CENTRE], marks[LEFT], reach))
 
     # ---------------------------------------------------------------------------- the rules
     def cube_resting(self, state: env_lib.State) -> jax.Array:

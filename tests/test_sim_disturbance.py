@@ -1,0 +1,252 @@
+"""The visual disturbance (``EnvConfig.disturbance``, the paper's Table II) against what it must
+keep: per-seed determinism, distractors clear of the task's objects, of the robot's base and of the
+expert's hand, the physics of the clean scene, and the clean scene itself when it is off.
+
+The geometry is checked from what MuJoCo computes (geom poses and sizes of the episode's model),
+against the task objects' own geoms and the FR3 hand's geoms; scenes are reset-only (no physics
+step) except for one expert episode per task, which runs clean and disturbed.
+"""
+
+import types
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+from tfdp_jax.sim import TASKS, demos, disturbance, make_env
+
+IMAGE = 32
+LEVEL = 2  # the most cluttered level
+GEOMETRY_SEEDS = 8
+CLEARANCE = 0.02  # m, what every distractor keeps from a task object (keyboard.OBJECT_CLEARANCE)
+TASK_GEOMS = {"keyboard": ("keyboard_base",), "place_cube": ("cube", "mark_right", "mark_centre", "mark_left")}
+
+
+def _half_height_and_radius(geom_type, size):
+    """Half height and footprint radius of an upright MuJoCo geom (MuJoCo's size conventions)."""
+    if geom_type == mujoco.mjtGeom.mjGEOM_BOX:
+        return size[2], np.hypot(size[0], size[1])
+    if geom_type == mujoco.mjtGeom.mjGEOM_SPHERE:
+        return size[0], size[0]
+    if geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return size[0] + size[1], size[0]
+    if geom_type == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        return size[1], size[0]
+    if geom_type == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+        return size[2], max(size[0], size[1])
+    raise AssertionError(f"unexpected distractor geom type {geom_type}")
+
+
+def _distance_to_rectangle(point, centre, xmat, half):
+    """Distance in the table plane from ``point`` to a box's footprint (0 inside)."""
+    local = xmat[:2, :2].T @ (point - centre)
+    return float(np.linalg.norm(np.maximum(np.abs(local) - half[:2], 0.0)))
+
+
+@pytest.fixture(scope="module", params=sorted(TASKS))
+def scenes(request):
+    """(task, disturbed env, clean env, disturbed resets, clean resets, expert actions) of
+    GEOMETRY_SEEDS seeds."""
+    task = request.param
+    env, clean = (make_env(task, image_size=IMAGE, disturbance=level) for level in (LEVEL, 0))
+    keys = jax.random.split(jax.random.PRNGKey(7), GEOMETRY_SEEDS)
+
+    @jax.jit
+    def reset_and_plan(key):
+        state = env.reset(key)
+        plan = env.expert_plan(state, jax.random.fold_in(key, 1))
+        return state, demos.plan_actions(plan, env.max_steps), env.episode_model(state.info)
+
+    # one compiled single-env program looped over seeds (MJX under vmap compiles slower on CPU)
+    stack = lambda runs: jax.tree.map(lambda *x: np.stack(x), *runs)
+    states, actions, models = stack([jax.device_get(reset_and_plan(k)) for k in keys])
+    clean_reset = jax.jit(clean.reset)
+    clean_states = stack([jax.device_get(clean_reset(k)) for k in keys])
+    return task, env, clean, states, clean_states, actions, models
+
+
+def _distractors(env, state, model, i):
+    """[(xy, bottom z, top z, footprint radius)] of the visible distractors of seed ``i``."""
+    m = env.mj_model
+    out = []
+    for g in range(m.ngeom):
+        if not m.geom(g).name.startswith(("distractor_", "clutter_")) or m.geom(g).name == "clutter_wall":
+            continue
+        if model.geom_rgba[i, g, 3] == 0:
+            continue
+        xmat = state.data.geom_xmat[i, g]
+        np.testing.assert_allclose(xmat[:, 2], [0, 0, 1], atol=1e-5)  # upright
+        half, radius = _half_height_and_radius(m.geom_type[g], model.geom_size[i, g])
+        z = state.data.geom_xpos[i, g, 2]
+        out.append((state.data.geom_xpos[i, g, :2], z - half, z + half, radius))
+    return out
+
+
+def test_distractors_stand_on_the_table_clear_of_the_task_the_robot_and_each_other(scenes):
+    task, env, _, states, _, _, models = scenes
+    m = env.mj_model
+    level = disturbance.LEVELS[LEVEL]
+    counts = []
+    for i in range(GEOMETRY_SEEDS):
+        found = _distractors(env, states, models, i)
+        counts.append(len(found))
+        for k, (xy, bottom, _, radius) in enumerate(found):
+            assert abs(bottom) < 1e-5, "rests on the table"
+            assert np.linalg.norm(xy) >= radius + 0.14, "clear of the robot's base (link0)"
+            for name in TASK_GEOMS[task]:
+                g = m.geom(name).id
+                gap = _distance_to_rectangle(xy, states.data.geom_xpos[i, g, :2],
+                                             states.data.geom_xmat[i, g], m.geom_size[g]) - radius
+                assert gap >= CLEARANCE - 1e-5, (i, name, gap)
+            for other_xy, _, _, other_radius in found[:k]:
+                assert np.linalg.norm(xy - other_xy) >= radius + other_radius, "no two overlap"
+    # most slots find room: at least the level's minimum of table distractors on average
+    assert np.mean(counts) >= level.table_objects[0], counts
+    assert max(counts) <= level.table_objects[1] + level.edge_objects[1]
+
+
+def test_the_expert_hand_never_reaches_a_distractor(scenes):
+    """Every expert target, with the FR3 hand and fingers around it (their extents read from the
+    model at home), misses every distractor's footprint below the distractor's top."""
+    _, env, _, states, _, actions, models = scenes
+    m, home = env.mj_model, env._home_data
+    tcp = env.home_tcp
+    parts = []  # (bottom above the TCP, reach in the table plane) of the hand's geoms
+    for name in ("hand", "finger_pad1", "finger_pad2"):
+        g = m.geom(name).id
+        parts.append((home.geom_xpos[g, 2] - tcp[2] - m.geom_size[g, 2],
+                      np.linalg.norm(home.geom_xpos[g, :2] - tcp[:2]) + np.hypot(*m.geom_size[g, :2])))
+    for i in range(GEOMETRY_SEEDS):
+        targets = actions[i, :, :3]
+        for xy, _, top, radius in _distractors(env, states, models, i):
+            distance = np.linalg.norm(targets[:, :2] - xy, axis=1)
+            for bottom, reach in parts:
+                low = targets[:, 2] + bottom < top
+                assert np.all(distance[low] >= radius + reach), (i, xy, distance[low].min())
+
+
+def test_the_task_is_the_clean_episodes_and_only_the_disturbance_is_new(scenes):
+    """Same key, same task scene and physics state at reset; the clean env has no distractors.
+    (The poses agree to float32 rounding: XLA fuses the kinematics of the larger model apart.)"""
+    task, env, clean, states, clean_states, _, _ = scenes
+    assert set(states.info) == set(clean_states.info) | {"disturbance"}
+    for name, value in clean_states.info.items():
+        np.testing.assert_array_equal(states.info[name], value)
+    for field in ("qpos", "qvel", "mocap_pos"):
+        np.testing.assert_array_equal(getattr(states.data, field), getattr(clean_states.data, field))
+    nbody, ngeom = clean.mj_model.nbody, clean.mj_model.ngeom
+    np.testing.assert_allclose(states.data.xpos[:, :nbody], clean_states.data.xpos, atol=1e-6)
+    np.testing.assert_allclose(states.data.geom_xpos[:, :ngeom], clean_states.data.geom_xpos, atol=1e-6)
+    contype, conaffinity = env.mj_model.geom_contype, env.mj_model.geom_conaffinity
+    assert not np.any(contype[ngeom:]) and not np.any(conaffinity[ngeom:]), "distractors collide"
+    names = [clean.mj_model.geom(g).name for g in range(clean.mj_model.ngeom)]
+    assert not [n for n in names if n.startswith(("distractor", "clutter"))]
+    # the scene's own geoms keep their ids; the disturbance's come after them
+    assert [env.mj_model.geom(g).name for g in range(clean.mj_model.ngeom)] == names
+    with pytest.raises(ValueError, match="disturbance"):
+        make_env(task, disturbance=max(disturbance.LEVELS) + 1)
+
+
+def test_placements_differ_between_seeds(scenes):
+    _, env, _, states, _, _, models = scenes
+    m = env.mj_model
+    slots = [g for g in range(m.ngeom) if m.geom(g).name.startswith("distractor_")]
+    positions = np.asarray(states.data.geom_xpos)[:, slots]
+    for i in range(1, GEOMETRY_SEEDS):
+        assert np.abs(positions[i] - positions[0]).max() > 0.01
+    wall, table = m.geom("clutter_wall").id, m.geom("table").matid[0]
+    assert len({tuple(models.geom_rgba[i, wall]) for i in range(GEOMETRY_SEEDS)}) == GEOMETRY_SEEDS
+    assert len({tuple(models.mat_rgba[i, table]) for i in range(GEOMETRY_SEEDS)}) == GEOMETRY_SEEDS
+
+
+@pytest.fixture(scope="module")
+def keyboard_views():
+    """Renders of seed 0 and 1 (all cameras, with geom ids) by two separately built disturbed
+    keyboard envs and a clean one."""
+    def views(env):
+        def look(key):
+            state = env.reset(key)
+            return [env.render(state, env.camera(state, n)) for n in env.camera_names]
+        return jax.device_get(jax.jit(look)(jax.random.PRNGKey(0))), jax.device_get(jax.jit(look)(jax.random.PRNGKey(1)))
+
+    first, second = (make_env("keyboard", image_size=IMAGE, disturbance=LEVEL) for _ in range(2))
+    clean = make_env("keyboard", image_size=IMAGE)
+    return first, views(first), views(second), views(clean)
+
+
+def test_the_same_key_renders_the_same_disturbed_images_other_keys_other_ones(keyboard_views):
+    _, (a0, a1), (b0, _), _ = keyboard_views
+    for (rgb, depth, ids), (rgb_b, depth_b, ids_b) in zip(a0, b0):
+        np.testing.assert_array_equal(rgb, rgb_b)
+        np.testing.assert_array_equal(ids, ids_b)
+    assert any(np.any(x[0] != y[0]) for x, y in zip(a0, a1))
+
+
+def test_disturbed_views_add_clutter_and_leave_the_task_as_it_was(keyboard_views):
+    """Where the disturbed render sees a geom of the clean scene other than the table, it sees
+    it as the clean render does; the keyboard stays in full view of the global camera."""
+    env, (views, _), _, (clean_views, _) = keyboard_views
+    m = env.mj_model
+    table = m.geom("table").id
+    keyboard = [m.geom(n).id for n in ["keyboard_base"] + [f"key_{k}" for k in env.event_names]]
+    new = np.arange(m.ngeom) >= make_env("keyboard", image_size=IMAGE).mj_model.ngeom
+    seen_new = 0
+    for (rgb, _, ids), (clean_rgb, _, clean_ids) in zip(views, clean_views):
+        scene = (ids >= 0) & (ids != table) & ~new[np.maximum(ids, 0)]
+        np.testing.assert_array_equal(rgb[scene], clean_rgb[scene])
+        np.testing.assert_array_equal(ids[scene], clean_ids[scene])
+        seen_new += int(np.sum(new[np.maximum(ids, 0)] & (ids >= 0)))
+        on_table = (ids == table) & (clean_ids == table)
+        assert np.all(np.any(rgb[on_table] != clean_rgb[on_table], axis=-1)), "the table's colour changed"
+    global_ids, global_clean = views[0][2], clean_views[0][2]
+    keyboard_pixels = np.isin(global_clean, keyboard)
+    assert keyboard_pixels.sum() > 20
+    np.testing.assert_array_equal(global_ids[keyboard_pixels], global_clean[keyboard_pixels])
+    assert seen_new > 0, "the distractors are in view"
+
+
+def test_the_expert_succeeds_in_a_disturbed_scene_with_distractors_on_the_keys():
+    """One disturbed keyboard episode of the expert, with two more distractors standing on the
+    space bar and the delete key, where the fingertip presses: pressing through them, it
+    succeeds (distractors touch nothing)."""
+    env = make_env("keyboard", image_size=IMAGE, disturbance=LEVEL)
+    k_reset, k_plan = jax.random.split(jax.random.PRNGKey(3))
+
+    @jax.jit
+    def episode(k_reset, k_plan):
+        state = env.reset(k_reset)
+        drawn = dict(state.info["disturbance"])
+        keys = env.key_centers(state.info)
+        on_keys = keys[:2].at[:, 2].add(drawn["body_pos"][:2, 2])  # resting on the key tops
+        drawn["body_pos"] = drawn["body_pos"].at[:2].set(on_keys)
+        drawn["geom_rgba"] = drawn["geom_rgba"].at[:2, 3].set(1.0)
+        state = state.replace(info=dict(state.info, disturbance=drawn))
+        plan = env.expert_plan(state, k_plan)
+        return demos.rollout(env, state, demos.plan_actions(plan, env.max_steps), render=False)
+
+    final, trajectory = jax.device_get(episode(k_reset, k_plan))
+    assert bool(final.success), final.events[: final.event_count]
+    assert int(final.metrics["physics_nan"]) == 0
+
+
+def test_evaluate_takes_the_level_and_records_it():
+    from experiments.evaluate import PolicyEvaluator, build_parser
+    from tfdp_jax.eval import summary
+    from tfdp_jax.eval.rollout import Rollouts
+
+    parser = build_parser()
+    assert parser.parse_args(["--checkpoint", "run"]).disturbance == 0
+    assert parser.parse_args(["--checkpoint", "run", "--disturbance", "2"]).disturbance == 2
+    policy = types.SimpleNamespace(config=types.SimpleNamespace(image_size=16))
+    evaluator = PolicyEvaluator(policy, [0], task="keyboard", disturbance=1)
+    assert evaluator.env.config.disturbance == 1 and evaluator.env.distractors is not None
+    one = np.zeros(1, np.int32)
+    rollouts = Rollouts(
+        seeds=one, success=one.astype(bool), failed=~one.astype(bool), stage=one,
+        events=np.full((1, 16), -1, np.int32), event_count=one, steps=one,
+        tcp_path=np.zeros((1, 1, 3)), actions=np.zeros((1, 1, 4)),
+        metrics=dict(action_nan=one, action_clipped=one, physics_nan=one), camera=None, frames=None,
+        compile_seconds=0.0, run_seconds=0.0)
+    results = summary(rollouts, evaluator.env, task="keyboard", variant="dp", sampler="ddim")
+    assert results["disturbance"] == 1
