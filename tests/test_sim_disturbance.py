@@ -13,12 +13,13 @@ import jax
 import mujoco
 import numpy as np
 import pytest
+from mujoco import mjx
 
 from tfdp_jax.sim import TASKS, demos, disturbance, make_env
 
 IMAGE = 32
 LEVEL = 2  # the most cluttered level
-GEOMETRY_SEEDS = 8
+GEOMETRY_SEEDS = 32
 CLEARANCE = 0.02  # m, what every distractor keeps from a task object (keyboard.OBJECT_CLEARANCE)
 TASK_GEOMS = {"keyboard": ("keyboard_base",), "place_cube": ("cube", "mark_right", "mark_centre", "mark_left")}
 
@@ -61,7 +62,9 @@ def scenes(request):
     # one compiled single-env program looped over seeds (MJX under vmap compiles slower on CPU)
     stack = lambda runs: jax.tree.map(lambda *x: np.stack(x), *runs)
     states, actions, models = stack([jax.device_get(reset_and_plan(k)) for k in keys])
-    clean_reset = jax.jit(clean.reset)
+    # the clean env's task randomisation (what its reset starts from, before the kinematics)
+    home = mjx.put_data(clean.mj_model, clean._home_data)
+    clean_reset = jax.jit(lambda key: clean._reset_task(key, home))
     clean_states = stack([jax.device_get(clean_reset(k)) for k in keys])
     return task, env, clean, states, clean_states, actions, models
 
@@ -127,17 +130,14 @@ def test_the_expert_hand_never_reaches_a_distractor(scenes):
 
 
 def test_the_task_is_the_clean_episodes_and_only_the_disturbance_is_new(scenes):
-    """Same key, same task scene and physics state at reset; the clean env has no distractors.
-    (The poses agree to float32 rounding: XLA fuses the kinematics of the larger model apart.)"""
-    task, env, clean, states, clean_states, _, _ = scenes
-    assert set(states.info) == set(clean_states.info) | {"disturbance"}
-    for name, value in clean_states.info.items():
+    """Same key, same task scene and physics state at reset; the clean env has no distractors."""
+    task, env, clean, states, (clean_data, clean_info), _, _ = scenes
+    assert set(states.info) == set(clean_info) | {"q_command", "target", "disturbance"}
+    for name, value in clean_info.items():
         np.testing.assert_array_equal(states.info[name], value)
     for field in ("qpos", "qvel", "mocap_pos"):
-        np.testing.assert_array_equal(getattr(states.data, field), getattr(clean_states.data, field))
-    nbody, ngeom = clean.mj_model.nbody, clean.mj_model.ngeom
-    np.testing.assert_allclose(states.data.xpos[:, :nbody], clean_states.data.xpos, atol=1e-6)
-    np.testing.assert_allclose(states.data.geom_xpos[:, :ngeom], clean_states.data.geom_xpos, atol=1e-6)
+        np.testing.assert_array_equal(getattr(states.data, field), getattr(clean_data, field))
+    ngeom = clean.mj_model.ngeom
     contype, conaffinity = env.mj_model.geom_contype, env.mj_model.geom_conaffinity
     assert not np.any(contype[ngeom:]) and not np.any(conaffinity[ngeom:]), "distractors collide"
     names = [clean.mj_model.geom(g).name for g in range(clean.mj_model.ngeom)]
@@ -210,7 +210,8 @@ def test_the_expert_succeeds_in_a_disturbed_scene_with_distractors_on_the_keys()
     """One disturbed keyboard episode of the expert, with two more distractors standing on the
     space bar and the delete key, where the fingertip presses: pressing through them, it
     succeeds (distractors touch nothing)."""
-    env = make_env("keyboard", image_size=IMAGE, disturbance=LEVEL)
+    # the plan of this seed ends at step 125 of the task's 180: the episode is cut at 140
+    env = make_env("keyboard", image_size=IMAGE, disturbance=LEVEL, max_steps=140)
     k_reset, k_plan = jax.random.split(jax.random.PRNGKey(3))
 
     @jax.jit

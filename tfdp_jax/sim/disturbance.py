@@ -12,9 +12,9 @@ key):
   b ~ U[0.015, 0.04] horizontal, c ~ U[0.012, 0.04] the half height (a sphere's radius is c, a
   capsule's radius min(a, c / 2) with half-length c minus it), a yaw ~ U[0, 2π), an rgb ~
   U[0.05, 0.95]³, and rests on the table (its bottom at z = 0) at the first of ``CANDIDATES``
-  points ~ U(``TABLE_REGION``) whose footprint disc (radius ``footprint``) keeps clear of every
-  keep-out region and, by ``GAP``, of the distractors placed before it; a slot with no clear
-  candidate is left out.
+  points ~ U(``TABLE_REGION``) whose footprint (the disc around it that holds the shape) keeps
+  clear of every keep-out region and, by ``GAP``, of the distractors placed before it; a slot
+  with no clear candidate is left out.
 - **Edge clutter**: the same for ``Level.edge_objects`` taller shapes (a, b ~ U[0.02, 0.05],
   c ~ U[0.04, 0.10]) whose candidates ~ U(``EDGE_OUTER`` minus ``EDGE_INNER``): a band along the
   borders of the global camera's view, which the side camera sees behind and before the table.
