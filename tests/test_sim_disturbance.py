@@ -16,11 +16,14 @@ import pytest
 from mujoco import mjx
 
 from tfdp_jax.sim import TASKS, demos, disturbance, make_env
+from tfdp_jax.sim.robot import scene
+from tfdp_jax.sim.tasks import keyboard, place_cube
 
 IMAGE = 32
 LEVEL = 2  # the most cluttered level
 GEOMETRY_SEEDS = 32
 CLEARANCE = 0.02  # m, what every distractor keeps from a task object (keyboard.OBJECT_CLEARANCE)
+SCENE_XML = {"keyboard": keyboard.keyboard_xml, "place_cube": place_cube.place_cube_xml}
 TASK_GEOMS = {"keyboard": ("keyboard_base",), "place_cube": ("cube", "mark_right", "mark_centre", "mark_left")}
 
 
@@ -140,8 +143,11 @@ def test_the_task_is_the_clean_episodes_and_only_the_disturbance_is_new(scenes):
     ngeom = clean.mj_model.ngeom
     contype, conaffinity = env.mj_model.geom_contype, env.mj_model.geom_conaffinity
     assert not np.any(contype[ngeom:]) and not np.any(conaffinity[ngeom:]), "distractors collide"
+    # level 0 compiles exactly the scene of the task's objects, as before the option existed
+    before = scene.build_model(SCENE_XML[task](clean.config), timestep=clean.config.timestep)
+    for field in ("geom_type", "geom_size", "geom_rgba", "geom_contype", "body_pos", "mat_rgba"):
+        np.testing.assert_array_equal(getattr(clean.mj_model, field), getattr(before, field))
     names = [clean.mj_model.geom(g).name for g in range(clean.mj_model.ngeom)]
-    assert not [n for n in names if n.startswith(("distractor", "clutter"))]
     # the scene's own geoms keep their ids; the disturbance's come after them
     assert [env.mj_model.geom(g).name for g in range(clean.mj_model.ngeom)] == names
     with pytest.raises(ValueError, match="disturbance"):

@@ -19,9 +19,11 @@ per-episode randomisation of fixed bodies lives in ``state.info`` and reaches th
 dataclass derived from ``EnvConfig``.
 
 ``EnvConfig.disturbance`` > 0 adds the paper's visual disturbances for evaluation
-(``tfdp_jax.sim.disturbance``): distractors and clutter drawn per reset, clear of the robot's base
-and of the task's ``keep_out`` regions, in the episode's model (``episode_model``) only, so the
-physics is that of the clean scene of the same key.
+(``tfdp_jax.sim.disturbance``): distractors and clutter drawn per reset from a key of their own,
+clear of the robot's base and of the task's ``keep_out`` regions, placed and coloured through the
+episode's model (``episode_model``: the task's ``model_of`` plus the disturbance). They collide
+with nothing, so an episode's task scene and physics are those of the clean episode of the same
+key (up to float32 rounding: XLA compiles the kinematics of the larger model apart).
 """
 
 import abc
