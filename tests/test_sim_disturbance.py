@@ -232,7 +232,7 @@ def test_the_expert_succeeds_in_a_disturbed_scene_with_distractors_on_the_keys()
         plan = env.expert_plan(state, k_plan)
         return demos.rollout(env, state, demos.plan_actions(plan, env.max_steps), render=False)
 
-    final, trajectory = jax.device_get(episode(k_reset, k_plan))
+    final, _ = jax.device_get(episode(k_reset, k_plan))
     assert bool(final.success), final.events[: final.event_count]
     assert int(final.metrics["physics_nan"]) == 0
 
