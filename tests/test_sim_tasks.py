@@ -34,7 +34,11 @@ def task(request):
         return state, plan, demos.plan_actions(plan, env.max_steps)
 
     reset_and_plan = jax.jit(reset_and_plan)
-    rollout = jax.jit(lambda state, actions: demos.rollout(env, state, actions, render=True))
+    def rollout(state, actions):
+        final, traj = demos.rollout(env, state, actions, render=True)
+        return demos.outcome(final), traj
+
+    rollout = jax.jit(rollout)
     runs = []
     for key in jax.random.split(jax.random.PRNGKey(0), SEEDS):
         state, plan, actions = reset_and_plan(key)
@@ -60,24 +64,24 @@ def test_the_registry_describes_the_task(task):
 def test_the_expert_succeeds_and_the_states_stay_finite(task):
     _, _, env, _, runs = task
     finals = [final for final, _, _ in runs]
-    successes = [bool(f.success) for f in finals]
-    assert np.mean(successes) >= 7 / 8, [f.events[: f.event_count] for f in finals]
+    successes = [bool(f["success"]) for f in finals]
+    assert np.mean(successes) >= 7 / 8, [f["events"][: f["event_count"]] for f in finals]
     for final, traj, _ in runs:
-        assert np.all(np.isfinite(final.data.qpos)) and np.all(np.isfinite(final.data.qvel))
-        assert int(final.metrics["physics_nan"]) == 0 and int(final.metrics["action_nan"]) == 0
+        assert np.all(np.isfinite(final["qpos"])) and np.all(np.isfinite(final["qvel"]))
+        assert int(final["metrics"]["physics_nan"]) == 0 and int(final["metrics"]["action_nan"]) == 0
         assert np.all(np.isfinite(traj["ee_pos"]))
         assert traj["global"].dtype == np.uint8 and traj["global"].shape[1:] == (IMAGE, IMAGE, 3)
         # every success ends the episode with the expected sequence: stage = events so far
-        if final.success:
-            assert int(final.stage) == int(final.event_count) > 0
+        if final["success"]:
+            assert int(final["stage"]) == int(final["event_count"]) > 0
 
 
 def test_vmapped_envs_equal_single_env_runs(task):
     _, _, env, reset_and_plan, runs = task
     keys = jax.random.split(jax.random.PRNGKey(0), SEEDS)[:BATCH]
     states, _, actions = jax.vmap(reset_and_plan)(keys)
-    run = jax.jit(jax.vmap(lambda s, a: demos.rollout(env, s, a, render=False)))
-    _, traj = jax.device_get(run(states, actions[:, :BATCH_STEPS]))
+    run = jax.jit(jax.vmap(lambda s, a: demos.rollout(env, s, a, render=False)[1]))
+    traj = jax.device_get(run(states, actions[:, :BATCH_STEPS]))
     for i, (_, single, _) in enumerate(runs[:BATCH]):
         np.testing.assert_allclose(traj["ee_pos"][i], single["ee_pos"][:BATCH_STEPS], atol=1e-4)
         np.testing.assert_array_equal(traj["stage"][i], single["stage"][:BATCH_STEPS])
@@ -98,7 +102,7 @@ def test_every_demo_repeats_an_observation_window_with_a_different_future(task):
     horizon = int(round(spec.ambiguity_horizon_s / env.control_dt))
     checked = 0
     for final, traj, plan in runs:
-        if not final.success:
+        if not final["success"]:
             continue
         length = int(np.ceil(plan.ends[-1]))
         ee = traj["ee_pos"][:length]

@@ -51,21 +51,34 @@ def rollout(env: Env, state: State, actions: jax.Array, render: bool = True):
     return jax.lax.scan(step, state, actions)
 
 
+def outcome(state: State) -> dict:
+    """What a jitted rollout returns of its final ``state``: ``success``, ``failed``, ``stage``,
+    ``events``, ``event_count``, ``t``, ``metrics`` and the physics' ``qpos`` and ``qvel``.
+
+    Returning the whole State also returns MJX's contact and constraint arrays; XLA:CPU then keeps
+    them in the scan's carry, which made a drawers episode about 10x slower on the 2-core machine.
+    """
+    fields = {name: getattr(state, name)
+              for name in ("success", "failed", "stage", "events", "event_count", "t", "metrics")}
+    return dict(fields, qpos=state.data.qpos, qvel=state.data.qvel)
+
+
 def episode_reset_key(rng: jax.Array) -> jax.Array:
     """The key ``expert_episode(env, rng)`` resets the env with (the other half plans)."""
     return jax.random.split(rng)[0]
 
 
 def expert_episode(env: Env, rng: jax.Array, render: bool = True):
-    """One scripted episode of ``env.max_steps`` steps: ``(final, trajectory, plan, camera)``.
+    """One scripted episode of ``env.max_steps`` steps: ``(outcome, trajectory, plan, camera)``.
 
-    ``camera`` is the global camera at reset (it is fixed in the world).
+    ``outcome`` is ``outcome(final state)``; ``camera`` is the global camera at reset (it is fixed
+    in the world).
     """
     k_reset, k_plan = episode_reset_key(rng), jax.random.split(rng)[1]
     state = env.reset(k_reset)
     plan = env.expert_plan(state, k_plan)
     final, trajectory = rollout(env, state, plan_actions(plan, env.max_steps), render)
-    return final, trajectory, plan, env.camera(state, "global")
+    return outcome(final), trajectory, plan, env.camera(state, "global")
 
 
 def default_batch_size() -> int:
@@ -131,7 +144,7 @@ def collect_demos(
             if succeeded >= episodes:
                 break
             attempted += 1
-            if not final.success[i]:
+            if not final["success"][i]:
                 continue
             length = min(int(math.ceil(float(plan.ends[i, -1]))), env.max_steps)
             arrays = {name: traj[name][i, :length] for name in env.camera_names}

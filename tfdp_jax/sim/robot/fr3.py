@@ -40,6 +40,9 @@ GRIPPER_GEOMS = ("hand", "finger_pad1", "finger_pad2", "fingertip")
 TCP_OFFSET = 0.1034  # flange -> fingertip plane, along the flange z axis (m)
 FINGER_TRAVEL = 0.04  # opening of each finger (m)
 FINGER_ROOT = 0.0584  # flange -> finger root, along z (m)
+# Half extents of a finger pad box (hand frame): 2 cm wide, 1.2 cm thick along the closing axis,
+# from the finger root down to the tcp plane. Closed, the two pads fill tcp +- 2 * PAD_HALF[1].
+PAD_HALF = (0.01, 0.006, (TCP_OFFSET - FINGER_ROOT) / 2)
 
 # Wrist camera in the hand frame: beside the hand, looking down past the fingertips.
 WRIST_CAMERA_POS = (0.065, 0.0, 0.03)
@@ -107,7 +110,7 @@ def _link_geoms(i: int) -> str:
 
 def _hand() -> str:
     """The hand, its two fingers, the flange and tcp sites, and the wrist camera."""
-    pad_half = np.array([0.01, 0.006, (TCP_OFFSET - FINGER_ROOT) / 2])
+    pad_half = np.array(PAD_HALF)
     pad_z = FINGER_ROOT + pad_half[2]
     bits = f'contype="{FINGER_BITS}" conaffinity="{GRASPABLE_BITS}"'
     fingers = []

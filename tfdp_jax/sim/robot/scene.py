@@ -28,6 +28,11 @@ _MATERIALS = """
 <material name="cube_red" rgba="0.85 0.15 0.15 1"/>
 <material name="mark_start" rgba="0.95 0.8 0.2 1"/>
 <material name="mark_target" rgba="0.95 0.95 0.92 1"/>
+<material name="cube_blue" rgba="0.15 0.3 0.85 1"/>
+<material name="cabinet" rgba="0.82 0.82 0.78 1"/>
+<material name="drawer" rgba="0.55 0.42 0.3 1"/>
+<material name="drawer_front" rgba="0.7 0.7 0.66 1"/>
+<material name="bin" rgba="0.3 0.6 0.35 1"/>
 """
 
 

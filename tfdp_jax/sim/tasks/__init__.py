@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 
 from tfdp_jax.sim.env import Env, EnvConfig
+from tfdp_jax.sim.tasks.drawers import DrawersConfig, DrawersEnv
 from tfdp_jax.sim.tasks.keyboard import KeyboardConfig, KeyboardEnv
 from tfdp_jax.sim.tasks.place_cube import PlaceCubeConfig, PlaceCubeEnv
 
@@ -54,8 +55,13 @@ TASKS: dict[str, TaskSpec] = {
         paper_table_i={"dp": 8.33, "dp_histact": 16.67, "tfdp_trace": 75.00, "tfdp": 100.00},
         paper_table_ii={"dp": 0.00, "tfdp_trace": 66.67, "tfdp": 91.67},
         ambiguity_horizon_s=2.0),
+    "drawers": TaskSpec(
+        env_class=DrawersEnv, config_class=DrawersConfig, demonstrations=50,
+        paper_table_i={"dp": 8.33, "dp_histact": 0.00, "tfdp_trace": 66.67, "tfdp": 83.33},
+        paper_table_ii={"dp": 8.33, "tfdp_trace": 58.33, "tfdp": 83.33},
+        ambiguity_horizon_s=2.5),
 }
-"""The registered tasks; the paper's third task, 'drawers', is not built yet."""
+"""The registered tasks: the paper's three."""
 
 
 def make_env(task: str, **overrides) -> Env:
