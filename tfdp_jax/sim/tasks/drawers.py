@@ -12,9 +12,11 @@ Events (codes index ``EVENT_NAMES``; ``k`` = 0, 1 for drawers 1, 2):
 - ``open_k``: drawer ``k``'s opening exceeds ``open_threshold``; ``close_k``: an opened drawer's
   opening falls below ``closed_threshold`` (the drawer must be closed before it can open again);
 - ``pick_k``: cube ``k``'s centre rises ``lift_height`` above where it rests in its drawer (once);
-- ``binned_k`` / ``dropped_k``: the next time a picked cube rests (slower than ``rest_speed``,
-  touched by neither finger pad, touching the table, a bin wall or its drawer), inside the bin
-  (centre within the bin's inner square and below its rim) or elsewhere (once).
+- ``binned_k``: a picked cube, touched by neither finger pad, lands inside the bin (its centre
+  within the bin's inner square and below the rim, touching the table or a wall), once; its speed
+  does not matter: the walls keep it in (MJX leaves some released cubes rocking on the table);
+- ``dropped_k``: a picked cube comes to rest elsewhere (slower than ``rest_speed``, touched by
+  neither pad, touching the table, a bin wall or its drawer), once.
 
 Success iff the events are exactly ``SEQUENCE`` = [open_1, pick_1, binned_1, close_1, open_2,
 pick_2, binned_2, close_2] and then both cubes are in the bin, both drawers closed and the TCP
@@ -46,14 +48,16 @@ SEQUENCE = tuple(base + k for k in range(DRAWERS) for base in (OPEN, PICK, BINNE
 DRAWER_NAMES = tuple(f"drawer{k + 1}" for k in range(DRAWERS))
 CUBE_NAMES = tuple(f"cube{k + 1}" for k in range(DRAWERS))
 CUBE_MATERIALS = ("cube_red", "cube_blue")
-BIN_DROP_X = (-0.035, 0.035)  # where the expert drops each cube, along x from the bin's centre
+# Where the expert drops each cube, along x from the bin's centre: a held cube swings about the
+# pads' normal (y), so the cubes keep clear of the bin's x walls (more than 2.5 cm) and each other.
+BIN_DROP_X = (-0.04, 0.04)
 
 
 @dataclasses.dataclass(frozen=True)
 class DrawersConfig(env_lib.EnvConfig):
     """The drawers task's defaults (lengths in m, speeds in m/s, times in control steps)."""
 
-    max_steps: int = 340
+    max_steps: int = 350
     cabinet_center: tuple[float, float] = (0.5, 0.22)
     bin_center: tuple[float, float] = (0.45, -0.17)
     position_noise: float = 0.02  # the cabinet and the bin, each uniform in x and y
@@ -76,7 +80,7 @@ class DrawersConfig(env_lib.EnvConfig):
     hook_clearance: float = 0.004  # between the closed pads and the bar before a pull or push
     close_overshoot: float = 0.003  # the push aims this far past closed (the joint limit stops it)
     grasp_height: float = 0.012  # TCP above the drawer floor while grasping a cube
-    drop_clearance: float = 0.01  # the cube's bottom above the table when released into the bin
+    drop_clearance: float = 0.015  # the cube's bottom above the table when released into the bin
     hover_dwell_steps: int = 6  # >= n_obs_steps + 2
     timing_jitter: float = 0.2
     waypoint_jitter: float = 0.005  # grasp, hook and drop points and the end pose (+-)
@@ -143,13 +147,14 @@ class DrawersEnv(env_lib.Env):
         inside = jnp.all(jnp.abs(centres[:, :2] - state.info["bin_xy"]) < objects.BIN_INNER_HALF, axis=1)
         return inside & (centres[:, 2] < objects.BIN_WALL_HEIGHT)
 
-    def cubes_resting(self, state: env_lib.State) -> jax.Array:
-        """bool[2], each cube is still, free of both finger pads and touching what it may rest on."""
-        cfg = self.config
-        return jnp.stack([
-            (cube.speed(state.data) < cfg.rest_speed) & ~cube.touched_by(state.data, self._pads)
-            & cube.touched_by(state.data, supports)
-            for cube, supports in zip(self.cubes, self._supports)])
+    def cubes_landed(self, state: env_lib.State) -> jax.Array:
+        """bool[2], each cube is free of both finger pads and touches what it may rest on."""
+        return jnp.stack([~cube.touched_by(state.data, self._pads) & cube.touched_by(state.data, supports)
+                          for cube, supports in zip(self.cubes, self._supports)])
+
+    def cube_speeds(self, state: env_lib.State) -> jax.Array:
+        """float32[2], the speed of each cube's centre (m/s)."""
+        return jnp.stack([cube.speed(state.data) for cube in self.cubes])
 
     def _after_substep(self, state):
         cfg, info = self.config, state.info
@@ -159,10 +164,13 @@ class DrawersEnv(env_lib.Env):
         heights = jnp.stack([c.position(state.data)[2] for c in self.cubes])
         lifted = heights > objects.DRAWER_FLOOR_TOP + cfg.cube_half + cfg.lift_height
         picked = ~info["cube_picked"] & lifted
-        settles = (info["cube_picked"] | picked) & ~info["cube_settled"] & self.cubes_resting(state)
+        landed = (info["cube_picked"] | picked) & ~info["cube_settled"] & self.cubes_landed(state)
         in_bin = self.cubes_in_bin(state)
-        for base, when in ((OPEN, opened), (PICK, picked), (BINNED, settles & in_bin),
-                           (CLOSE, closed), (DROPPED, settles & ~in_bin)):
+        binned = landed & in_bin
+        dropped = landed & ~in_bin & (self.cube_speeds(state) < cfg.rest_speed)
+        settles = binned | dropped
+        for base, when in ((OPEN, opened), (PICK, picked), (BINNED, binned), (CLOSE, closed),
+                           (DROPPED, dropped)):
             for k in range(DRAWERS):
                 state = state.add_event(jnp.int32(base + k), when[k])
         info = dict(state.info, drawer_open=(info["drawer_open"] | opened) & ~closed,
@@ -183,7 +191,7 @@ class DrawersEnv(env_lib.Env):
         home (dwell) -> above the slot behind the handle (``b + h + w + clearance``) -> down to
         ``hook_height`` -> pull to ``b - open_travel + h + w`` (the pads' face on the handle's back)
         -> off the handle and up -> above the cube (open) -> down, close, up -> above its drop
-        point in the bin -> down, open, up -> above the slot in front of the open handle (closed)
+        point in the bin (a pause: the cube swings in the hand) -> down, open, up -> above the slot in front of the open handle (closed)
         -> down -> push to ``b - h - w + close_overshoot`` -> off and up -> home (dwell: the same
         waypoint and floor as the first). The script is the same for both drawers; it ends at a
         jittered home.
@@ -217,7 +225,8 @@ class DrawersEnv(env_lib.Env):
                 (point(gx, gy, hover, 0.0), 0.6, False), (point(gx, gy, grasp_z, 0.0), 0.6, False),
                 (point(gx, gy, grasp_z, 0.0), 0.2, False), (point(gx, gy, grasp_z, 1.0), 0.4, False),
                 (point(gx, gy, grasp_z, 1.0), 0.2, False), (point(gx, gy, hover, 1.0), 0.6, False),
-                (point(dx, dy, hover, 1.0), 1.2, False), (point(dx, dy, drop_z, 1.0), 0.6, False),
+                (point(dx, dy, hover, 1.0), 1.2, False), (point(dx, dy, hover, 1.0), 0.3, False),
+                (point(dx, dy, drop_z, 1.0), 0.8, False),
                 (point(dx, dy, drop_z, 1.0), 0.2, False), (point(dx, dy, drop_z, 0.0), 0.3, False),
                 (point(dx, dy, hover, 0.0), 0.4, False),
                 (point(x, in_front, hover, 1.0), 1.0, False), (point(x, in_front, hook, 1.0), 0.6, False),
