@@ -216,9 +216,12 @@ def test_the_cameras_see_the_cabinet_the_handles_and_the_bin():
     ids = jax.jit(lambda s: [big.render(s, big.camera(s, n))[2] for n in ("global", "side")])(state)
     seen_global, seen_side = (set(np.unique(np.asarray(i)).tolist()) for i in ids)
     m = big.mj_model
-    for name in ("cabinet_top", "drawer1_handle", "drawer2_handle", "bin_wall_0"):
+    for name in ("cabinet_top", "drawer1_handle", "drawer2_handle"):
         assert m.geom(name).id in seen_global, name
-    for name in ("drawer1_front", "drawer2_front", "drawer1_handle", "drawer2_handle", "bin_wall_2"):
+    for name in ("drawer1_front", "drawer2_front", "drawer1_handle", "drawer2_handle"):
         assert m.geom(name).id in seen_side, name
+    # the bin's walls are 5 mm thick: from above, at 1.4 cm a pixel, some fall between pixel centres
+    walls = {m.geom(f"bin_wall_{i}").id for i in range(4)}
+    assert len(walls & seen_global) >= 2 and len(walls & seen_side) >= 3
     # the closed drawers hide their cubes from above
     assert m.geom("cube1").id not in seen_global and m.geom("cube2").id not in seen_global
