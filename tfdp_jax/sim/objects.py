@@ -19,7 +19,7 @@ A cabinet (``cabinet_xml``) stands on the table with ``len(DRAWER_X)`` drawers s
 x, their fronts facing -y. The cabinet's frame has its origin on the table at the centre of its
 footprint (``CABINET_HALF``); its shell is drawn but collides with nothing. Drawer ``k`` is a body
 at ``(DRAWER_X[k], 0, 0)`` on a slide joint along -y: ``q = 0`` is closed (its front flush with
-the cabinet's, at ``y = FRONT_Y - FRONT_HALF_THICKNESS``), ``q = d`` pulled ``d`` towards -y,
+the cabinet's, at ``y = FRONT_Y - PANEL_HALF``), ``q = d`` pulled ``d`` towards -y,
 within ``[0, travel]`` (joint limits) and damped. Its floor (top at ``DRAWER_FLOOR_TOP``) and
 walls collide only with cubes that list its bits (``DRAWER_BITS[k]``), so that MJX checks no pair
 that cannot touch. Its handle is a bar along x on top of the front panel (centre at
@@ -63,7 +63,6 @@ DRAWER_FLOOR_TOP = 0.02
 DRAWER_WALL_TOP = 0.07
 FRONT_Y = -0.07  # the front panel's mid-plane
 FRONT_HALF = (0.065, 0.04)  # front panel half extents (x, z); it spans z = 0.01 .. 0.09
-FRONT_HALF_THICKNESS = PANEL_HALF
 HANDLE_Z = 0.11
 HANDLE_HALF = (0.035, 0.006, 0.006)
 
