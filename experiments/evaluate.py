@@ -243,7 +243,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        seeds = parse_seeds(args.eval_seeds)
+        try:
+            seeds = parse_seeds(args.eval_seeds)
+        except ValueError as error:
+            raise ValueError(f"--eval-seeds: {error}") from None
         results = run_evaluation(args.checkpoint, seeds, args.sampler, args.sample_steps, args.out,
                                  args.video,
                                  progress=lambda message: print(message, file=sys.stderr, flush=True),

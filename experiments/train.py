@@ -289,7 +289,10 @@ def evaluation_seeds(args: argparse.Namespace) -> list[int] | None:
     runs, so that a typo fails at once rather than after the training."""
     if not args.task or args.eval_seeds == "none":
         return None
-    return parse_seeds(args.eval_seeds or (SMOKE_EVAL_SEEDS if args.preset == "smoke" else "0-11"))
+    try:
+        return parse_seeds(args.eval_seeds or (SMOKE_EVAL_SEEDS if args.preset == "smoke" else "0-11"))
+    except ValueError as error:
+        raise ValueError(f"--eval-seeds: {error}") from None
 
 
 class SnapshotEvaluation:

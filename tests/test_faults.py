@@ -170,8 +170,8 @@ def test_seeds_have_one_form_everywhere():
 
 
 @pytest.mark.parametrize("main, flags, message", [
-    (evaluate.main, ["--checkpoint", "run", "--eval-seeds", "0-x"], "seeds must be a count '24'"),
-    (replicate.main, ["--eval-seeds", "3-1"], "seed range '3-1'"),
+    (evaluate.main, ["--checkpoint", "run", "--eval-seeds", "0-x"], "--eval-seeds: seeds must be a count '24'"),
+    (replicate.main, ["--eval-seeds", "3-1"], "--eval-seeds: seed range '3-1'"),
 ])
 def test_unparsable_seeds_fail_before_anything_loads(main, flags, message, capsys):
     assert main(flags) == 2

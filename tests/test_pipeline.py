@@ -109,7 +109,7 @@ def test_bad_evaluation_seeds_fail_before_anything_runs(tmp_path, monkeypatch, c
     args = train.parse_args(["--task", "keyboard", "--preset", "smoke", "--eval-seeds", "0-x",
                              "--data-root", str(tmp_path / "data"), "--out", str(tmp_path / "run")])
     assert train.run(args) == (2, None)
-    assert "seeds must look like" in capsys.readouterr().err
+    assert "error: --eval-seeds: seeds must be a count '24' (seeds 0-23)" in capsys.readouterr().err
 
 
 def test_the_recorded_reset_key_reproduces_the_demonstrations_scene(smoke_run):
