@@ -34,7 +34,7 @@ def test_paper_defaults_and_variant_windows():
     assert histact.obs_steps == 8 and histact.prediction_horizon == 12  # 8 + 4 - 1 -> 12
     assert PAPER.obs_steps == 3 and PAPER.prediction_horizon == 8
     assert PAPER.rendering.sigma_pixels(64) == PAPER.rendering.sigma_pixels(128) / 2
-    assert set(PRESETS) == {"paper", "smoke", "quick"} and PRESETS["paper"].policy == PAPER
+    assert set(PRESETS) == {"paper", "gpu", "smoke", "quick"} and PRESETS["paper"].policy == PAPER
     assert PRESETS["smoke"].policy == SMOKE and PRESETS["smoke"].train.num_steps == 50
     assert PolicyConfig.from_json(SMOKE.to_json()) == SMOKE
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from tfdp_jax.sim import TASKS, demos, disturbance, make_env
+from tfdp_jax.sim import demos, disturbance, make_env
 from tfdp_jax.sim.robot import scene
 from tfdp_jax.sim.tasks import keyboard, place_cube
 
@@ -48,7 +48,7 @@ def _distance_to_rectangle(point, centre, xmat, half):
     return float(np.linalg.norm(np.maximum(np.abs(local) - half[:2], 0.0)))
 
 
-@pytest.fixture(scope="module", params=sorted(TASKS))
+@pytest.fixture(scope="module", params=sorted(SCENE_XML))  # drawers has no keep-out of its own yet
 def scenes(request):
     """(task, disturbed env, clean env, disturbed resets, clean resets, expert actions) of
     GEOMETRY_SEEDS seeds."""
