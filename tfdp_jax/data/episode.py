@@ -30,7 +30,8 @@ from tfdp_jax.trace.project import MIN_DEPTH
 
 IMAGE_FIELDS = ("global", "side", "wrist")
 EPISODE_FIELDS = IMAGE_FIELDS + ("ee_pos", "action", "camera_K", "camera_T_cw")
-_EPISODE_NAME = re.compile(r"^episode_(\d+)\.npz$")
+EPISODE_NAME = re.compile(r"^episode_(\d+)\.npz$")
+"""The file name of episode NNN of a dataset folder (group 1: its number)."""
 _RIGID_TOL = 1e-4
 
 
@@ -138,7 +139,7 @@ def episode_paths(directory: str) -> list[str]:
     if not os.path.isdir(directory):
         raise EpisodeFormatError(f"{directory}: not a dataset folder")
     numbered = [(int(m.group(1)), name) for name in os.listdir(directory)
-                if (m := _EPISODE_NAME.match(name))]
+                if (m := EPISODE_NAME.match(name))]
     if not numbered:
         raise EpisodeFormatError(f"{directory}: no episode_NNN.npz files")
     return [os.path.join(directory, name) for _, name in sorted(numbered)]

@@ -18,7 +18,6 @@ import dataclasses
 import json
 import math
 import os
-import re
 import time
 from typing import Callable, Optional
 
@@ -26,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tfdp_jax.data.episode import save_episode
+from tfdp_jax.data.episode import EPISODE_NAME, save_episode
 from tfdp_jax.sim import expert
 from tfdp_jax.sim.env import Env, State
 
@@ -190,6 +189,6 @@ def remove_stale_episodes(out_dir: str, count: int) -> None:
     """Deletes ``episode_NNN.npz`` files with NNN >= count: left by an earlier collection into the
     same folder, they are not described by the new ``meta.json``."""
     for name in os.listdir(out_dir):
-        match = re.fullmatch(r"episode_(\d+)\.npz", name)
+        match = EPISODE_NAME.match(name)
         if match and int(match.group(1)) >= count:
             os.remove(os.path.join(out_dir, name))
