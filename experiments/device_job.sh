@@ -7,14 +7,14 @@
 #   bash experiments/device_job.sh OUT 'python -m experiments.train --task keyboard ...' ['...' ...]
 #
 # OUT receives results.tgz (runs/*: the JSON files, metrics.jsonl, curve.json and each
-# snapshot's results.json, the figures (*.png), and any *.log) and job.log (stdout and stderr of every command, with timestamps).
+# snapshot's results.json and paths.npz, the figures (*.png), and any *.log) and job.log (stdout and stderr of every command, with timestamps).
 set -uo pipefail
 out=$1; shift
 mkdir -p "$out" runs
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$PWD/.jax_cache}
 
 collect_results() {
-  find runs -name '*.json' -o -name 'metrics.jsonl' -o -name '*.log' -o -name '*.png' | tar czf "$out/results.tgz.tmp" -T - 2>/dev/null
+  find runs -name '*.json' -o -name 'metrics.jsonl' -o -name '*.log' -o -name '*.png' -o -name '*.npz' | tar czf "$out/results.tgz.tmp" -T - 2>/dev/null
   mv -f "$out/results.tgz.tmp" "$out/results.tgz"
 }
 

@@ -3,7 +3,7 @@
 All seeds run in ONE compiled call (``tfdp_jax.eval.evaluate``: a ``lax.scan`` over control steps,
 vmapped over seeds). Prints the compile time and the run time apart, and one summary line; writes
 into ``--out``: ``results.json`` (``tfdp_jax.eval.summary`` plus the checkpoint it came from),
-``trajectories.png`` (TCP paths coloured by outcome) and, with ``--video``, ``rollout_seed<S>.gif``
+``paths.npz`` (every episode's TCP path, ``write_paths``), ``trajectories.png`` (TCP paths coloured by outcome) and, with ``--video``, ``rollout_seed<S>.gif``
 of the first seed with its trace views.
 
 ``PolicyEvaluator`` (compiled once, evaluates any parameters of one policy configuration) and
@@ -27,7 +27,7 @@ from tfdp_jax.diffusion import KINDS
 from tfdp_jax.sim.disturbance import LEVELS as DISTURBANCE_LEVELS
 from tfdp_jax.sim.tasks import TASKS
 
-RESULTS, TRAJECTORIES = "results.json", "trajectories.png"
+RESULTS, PATHS, TRAJECTORIES = "results.json", "paths.npz", "trajectories.png"
 
 
 def with_sampler(policy, sampler: str | None, steps: int | None):
@@ -54,7 +54,7 @@ class PolicyEvaluator:
 
     The first call compiles the rollout (``tfdp_jax.eval.compile_evaluation``); later calls with
     other parameters of the same configuration (a learning curve's snapshots) reuse it. Each call
-    writes ``results.json`` into its folder first, then the trajectory figure (skipped, with one
+    writes ``results.json`` and ``paths.npz`` into its folder first, then the trajectory figure (skipped, with one
     line saying so, when matplotlib is missing) and, with ``video``, the GIF.
     """
 
@@ -109,6 +109,7 @@ class PolicyEvaluator:
         results.update(provenance, sampler_rng_seed=self.sampler_rng_seed, files={})
         os.makedirs(out_dir, exist_ok=True)
         results["files"]["results"] = os.path.join(out_dir, RESULTS)
+        results["files"]["paths"] = write_paths(rollouts, os.path.join(out_dir, PATHS))
         try:
             _write_json(results, results["files"]["results"])
         except OSError as error:  # the numbers still reach the user
@@ -130,6 +131,20 @@ class PolicyEvaluator:
         _write_json(results, results["files"]["results"])
         self.report(f"wrote {out_dir}")
         return results
+
+
+def write_paths(rollouts, path: str) -> str:
+    """Writes the episodes' TCP paths to ``path`` (npz, atomic) and returns it: seeds int32[N],
+    success bool[N], steps int32[N] and tcp_path float32[N, T, 3] (the position observed at each
+    control step, frozen once the episode ended), so that where a policy went can be redrawn or
+    analysed without the figure's optional dependency."""
+    import numpy as np
+
+    with open(f"{path}.tmp", "wb") as f:
+        np.savez_compressed(f, seeds=np.asarray(rollouts.seeds), success=np.asarray(rollouts.success),
+                            steps=np.asarray(rollouts.steps), tcp_path=np.asarray(rollouts.tcp_path))
+    os.replace(f"{path}.tmp", path)
+    return path
 
 
 def _write_json(data: dict, path: str) -> None:
@@ -172,7 +187,7 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
       progress: called with a short message before and after each phase.
       task: the sim task (a name of ``tfdp_jax.sim.TASKS``; default: the one the run recorded
         in ``training_data.json``, else keyboard); another than the recorded one is an error.
-      max_steps: shorten the episodes (default: the task's time limit).
+      max_steps: the episodes' time limit in control steps (default: the task's).
       sampler_rng_seed: the root of the sampler's noise.
       show_bar: draw a progress bar (episode-steps done, rate, ETA) on stderr while it runs.
       demos: a folder of simulated demonstrations: episode i then starts from the scene of
@@ -255,7 +270,7 @@ def main(argv=None) -> int:
                                  args.video,
                                  progress=lambda message: print(message, file=sys.stderr, flush=True),
                                  task=args.task, max_steps=args.max_steps,
-                                 sampler_rng_seed=args.sampler_seed, show_bar=True, demos=args.demos,
+                                 sampler_rng_seed=args.sampler_seed, show_bar=sys.stderr.isatty(), demos=args.demos,
                                  disturbance=args.disturbance)
     except KeyboardInterrupt:
         print("interrupted: the evaluation stopped before its results; nothing was written",

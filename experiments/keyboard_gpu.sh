@@ -16,18 +16,25 @@
 #   bash experiments/keyboard_gpu.sh variants CROP FLOOR dp,dp_histact,tfdp_trace
 #       the other variants with the paper's networks and the same settings, side by side, into
 #       runs/replicate_keyboard_paper/<variant> (where experiments.replicate finds them).
-#   bash experiments/keyboard_gpu.sh long EPOCHS [VARIANT]
-#       one variant (default tfdp) with the 'gpu' preset (the settings above) for EPOCHS epochs,
-#       evaluated over 24 seeds every 50 epochs, into runs/keyboard_gpu_<variant>_<EPOCHS>ep.
+#   bash experiments/keyboard_gpu.sh long EPOCHS [VARIANT [BATCH [LIMIT]]]
+#       one variant (default tfdp) with the 'gpu' preset (the settings above) at batch BATCH
+#       (default 256) for EPOCHS epochs, evaluated over 24 seeds every 50 epochs with a time limit
+#       of LIMIT control steps (default 270, 1.5 times the task's 180: the episodes' step counts
+#       give the success within 180 from the same rollouts), into
+#       runs/keyboard_gpu_<variant>_b<BATCH>_<EPOCHS>ep. A run folder that exists is resumed, so
+#       a run cut off by `timeout -s INT` (which checkpoints it) goes on in the next job.
 set -uo pipefail
 mode=$1
 if [ "$mode" = long ]; then
-  epochs=$2 variant=${3:-tfdp}
+  epochs=$2 variant=${3:-tfdp} batch=${4:-256} limit=${5:-270}
   curve=$(seq -s, 50 50 $((epochs - 1)))
+  run="runs/keyboard_gpu_${variant}_b${batch}_${epochs}ep"
+  resume=""
+  [ -e "$run/training_data.json" ] && resume=--resume
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   exec python -m experiments.train --task keyboard --preset gpu --variant "$variant" --epochs "$epochs" \
-    ${curve:+--eval-epochs "$curve"} --eval-seeds 0-23 --checkpoint-every 1000000 \
-    --out "runs/keyboard_gpu_${variant}_${epochs}ep"
+    --batch-size "$batch" ${curve:+--eval-epochs "$curve"} --eval-seeds 0-23 --eval-max-steps "$limit" \
+    --checkpoint-every 1000000 --out "$run" $resume
 fi
 crop=$2 floor=$3
 common="--task keyboard --image-size 128 --batch-size 256 --learning-rate 3e-4 --epochs 150
@@ -73,6 +80,6 @@ case $mode in
         > "runs/paper_$variant.log" 2>&1 &
     done
     ;;
-  *) echo "usage: $0 recipe|grid|variants CROP FLOOR [VARIANTS] | long EPOCHS [VARIANT]" >&2; exit 2 ;;
+  *) echo "usage: $0 recipe|grid|variants CROP FLOOR [VARIANTS] | long EPOCHS [VARIANT [BATCH [LIMIT]]]" >&2; exit 2 ;;
 esac
 wait

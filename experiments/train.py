@@ -111,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
     task.add_argument("--sample-steps", type=int, default=None,
                       help="sampling steps of the evaluation (default: the sampler's: all K "
                            "diffusion steps for ddpm, 10 for ddim and flow)")
+    task.add_argument("--eval-max-steps", type=int, default=None,
+                      help="the evaluation episodes' time limit in control steps (default: the task's)")
     task.add_argument("--eval-epochs", default=None,
                       help="a learning curve: also evaluate at these epochs, e.g. '50,100' "
                            "(written to curve.json as each is done)")
@@ -312,8 +314,12 @@ class SnapshotEvaluation:
 
         if self.evaluator is None:
             policy = with_sampler(policy, self.args.eval_sampler, self.args.sample_steps)
+            # The bar reports from inside the compiled rollout, and a program with host callbacks
+            # is never stored in JAX's compilation cache: without a terminal to show it, leave it
+            # out, so that a resumed or repeated run reuses the compiled evaluation.
             self.evaluator = PolicyEvaluator(
-                policy, self.seeds, task=self.args.task, show_bar=True,
+                policy, self.seeds, task=self.args.task, max_steps=self.args.eval_max_steps,
+                show_bar=sys.stderr.isatty(),
                 progress=lambda message: print(message, file=sys.stderr, flush=True))
         step = int(state.step)
         folder = out if final else os.path.join(out, "curve", f"epoch_{epochs:g}")
@@ -370,7 +376,7 @@ def _run(args: argparse.Namespace) -> tuple[int, dict | None]:
     results = evaluation.final
     if results is None:  # a resumed run that had nothing left to train
         results = run_evaluation(out, seeds, args.eval_sampler, args.sample_steps, out_dir=out,
-                                 task=args.task, show_bar=True,
+                                 task=args.task, max_steps=args.eval_max_steps, show_bar=sys.stderr.isatty(),
                                  progress=lambda message: print(message, file=sys.stderr, flush=True))
     print(f"evaluation: compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s")
     print(summary_line(results))
