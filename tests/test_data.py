@@ -11,7 +11,7 @@ import jax
 import numpy as np
 import pytest
 
-from tfdp_jax.data import EpisodeFormatError, TraceRendering, load_dataset, read_episode, sample_batch
+from tfdp_jax.data import EpisodeFormatError, TraceRendering, load_dataset, read_episode, sample_windows
 from tfdp_jax.data.synthetic import synthetic_episode, write_synthetic_dataset
 
 LENGTHS = (12, 9)
@@ -135,8 +135,8 @@ def _reference_window(t, bounds, n_obs, horizon):
 
 def test_sampled_windows_are_padded_dataset_windows_with_random_crops(dataset):
     n_obs, horizon, crop = 3, 8, (29, 29)
-    batch = jax.jit(lambda d, k: sample_batch(d, k, 64, n_obs, horizon, crop))(
-        dataset, jax.random.PRNGKey(0))
+    batch = jax.jit(lambda d, k: sample_windows(d, k, n_obs, horizon, crop))(
+        dataset, jax.random.split(jax.random.PRNGKey(0), 64))
     ee_pos, images = np.asarray(dataset.ee_pos), {k: np.asarray(v) for k, v in dataset.images.items()}
     seen_edges = 0
     for b in range(64):

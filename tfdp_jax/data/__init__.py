@@ -4,10 +4,10 @@ from tfdp_jax.data.dataset import IMAGE_STREAMS, Dataset, load_dataset
 from tfdp_jax.data.episode import (EPISODE_FIELDS, EpisodeFormatError, read_episode, read_meta,
                                    save_episode)
 from tfdp_jax.data.render import TraceRendering, add_trace_point, render_episode_views, render_views
-from tfdp_jax.data.window import sample_batch, sample_window, window_indices
+from tfdp_jax.data.window import sample_window, sample_windows, window_indices
 
 __all__ = [
     "Dataset", "EPISODE_FIELDS", "EpisodeFormatError", "IMAGE_STREAMS", "TraceRendering",
     "add_trace_point", "load_dataset", "read_episode", "read_meta", "render_episode_views",
-    "render_views", "sample_batch", "sample_window", "save_episode", "window_indices",
+    "render_views", "sample_window", "sample_windows", "save_episode", "window_indices",
 ]

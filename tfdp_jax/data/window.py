@@ -59,14 +59,15 @@ def sample_window(dataset: Dataset, rng: jax.Array, n_obs_steps: int, horizon: i
     return window
 
 
-def sample_batch(dataset: Dataset, rng: jax.Array, batch_size: int, n_obs_steps: int,
-                 horizon: int, crop_size: tuple[int, int] | None = None) -> dict[str, jax.Array]:
-    """``batch_size`` independent windows (``sample_window`` of ``split(rng, batch_size)``).
+def sample_windows(dataset: Dataset, keys: jax.Array, n_obs_steps: int, horizon: int,
+                   crop_size: tuple[int, int] | None = None) -> dict[str, jax.Array]:
+    """One independent window per key: ``sample_window`` vmapped over ``keys`` (a batch of B
+    PRNG keys), so that a window depends on its own key alone (the training step derives each
+    example's key from the global example index, whatever the device split).
 
-    Returns the window dict with a leading batch axis on every entry.
+    Returns the window dict with a leading batch axis B on every entry.
     """
-    if batch_size < 1 or n_obs_steps < 1 or horizon < n_obs_steps:
-        raise ValueError(f"need batch_size >= 1 and horizon >= n_obs_steps >= 1, got batch_size="
-                         f"{batch_size}, n_obs_steps={n_obs_steps}, horizon={horizon}")
-    keys = jax.random.split(rng, batch_size)
+    if n_obs_steps < 1 or horizon < n_obs_steps:
+        raise ValueError(f"need horizon >= n_obs_steps >= 1, got n_obs_steps={n_obs_steps}, "
+                         f"horizon={horizon}")
     return jax.vmap(lambda key: sample_window(dataset, key, n_obs_steps, horizon, crop_size))(keys)

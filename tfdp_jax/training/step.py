@@ -22,7 +22,7 @@ import numpy as np
 import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from tfdp_jax.data import Dataset, sample_window
+from tfdp_jax.data import Dataset, sample_windows
 from tfdp_jax.policy import Normalizer, Policy, PolicyConfig
 from tfdp_jax.training.config import TrainConfig
 from tfdp_jax.training.ema import ema_decay, ema_update
@@ -82,8 +82,8 @@ def _pmapped_step(policy_config: PolicyConfig, action_dim: int, config: TrainCon
         first = jax.lax.axis_index(AXIS) * per_device
         window_keys, noise_keys = example_keys(state.rng, state.step,
                                                first + jnp.arange(per_device))
-        window = jax.vmap(lambda key: sample_window(
-            dataset, key, cfg.obs_steps, cfg.prediction_horizon, cfg.crop_size))(window_keys)
+        window = sample_windows(dataset, window_keys, cfg.obs_steps, cfg.prediction_horizon,
+                                cfg.crop_size)
 
         def loss_fn(params):
             return jnp.mean(policy.loss_per_example(params, window, noise_keys))
