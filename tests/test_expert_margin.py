@@ -1,23 +1,29 @@
-"""experiments.expert_margin's configuration overrides are typed by the task's defaults and
-reject unknown fields and unparsable values with the flag's text."""
+"""experiments.expert_margin's command line: task overrides typed by the configuration's declared
+fields (tfdp_jax.presets.override), seeds in the shared grammar, and clear errors naming the flag."""
 
 import pytest
 
 from experiments import expert_margin
-from tfdp_jax.sim.tasks.keyboard import KeyboardConfig
 
 
-def test_overrides_take_the_type_of_the_fields_default():
-    overrides = expert_margin.parse_overrides(["press_depth=0.02", "max_steps=200"], KeyboardConfig)
-    assert overrides == {"press_depth": 0.02, "max_steps": 200}
-    assert isinstance(overrides["max_steps"], int)
+def test_overrides_are_typed_by_the_task_configuration_and_only_changes_are_kept():
+    args = expert_margin.parse_args(["--task", "keyboard", "--set", "press_depth=0.02", "max_steps=200",
+                                     "hover_dwell_steps=6", "--eval-seeds", "3"])
+    assert args.overrides == {"press_depth": 0.02, "max_steps": 200}  # 6 is the default dwell
+    assert isinstance(args.overrides["max_steps"], int)
+    assert args.eval_seeds == [0, 1, 2]
+    assert expert_margin.parse_args(["--task", "keyboard", "--eval-seeds", "4-5"]).eval_seeds == [4, 5]
 
 
-@pytest.mark.parametrize("item, message", [
-    ("press_dept=0.02", "NAME one of"),
-    ("press_depth", "expected NAME=VALUE"),
-    ("max_steps=long", "max_steps must be of type int, got 'long'"),
+@pytest.mark.parametrize("argv, message", [
+    (["--set", "press_dept=0.02"], "KeyboardConfig has no field 'press_dept' (its fields: "),
+    (["--set", "press_depth"], "must look like field=value with a field of KeyboardConfig ("),
+    (["--set", "max_steps=long"], "max_steps must be an int, got 'long'"),
+    (["--eval-seeds", "3-1"], "--eval-seeds: seed range '3-1'"),
+    (["--seeds", "8"], "--eval-seeds"),
 ])
-def test_bad_overrides_name_the_flag_and_what_was_expected(item, message):
-    with pytest.raises(SystemExit, match=message):
-        expert_margin.parse_overrides([item], KeyboardConfig)
+def test_bad_arguments_name_the_flag_and_what_was_expected(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        expert_margin.parse_args(["--task", "keyboard", *argv])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err

@@ -9,7 +9,8 @@ generic override of any of their fields (``experiments.train --set``).
 An override is ``part.field=value`` with part ``policy`` or ``train``, nested groups by more
 dots (``policy.rendering.focus_floor=0.3``); the value is parsed by the field's declared type
 (int, float, str, bool, None where the field allows it, tuples as comma-separated values) and the
-configuration's own checks run on the result.
+configuration's own checks run on the result. ``override`` takes any frozen dataclass of
+configuration fields this way (a task's configuration: ``press_depth=0.02``).
 """
 
 from __future__ import annotations
@@ -39,10 +40,12 @@ PRESETS = {
 }
 
 
-def override(preset: Preset, assignments: Sequence[str]) -> Preset:
-    """``preset`` with every ``'part.field=value'`` of ``assignments`` applied together (so that
-    ``policy.horizon=12 policy.n_action_steps=8`` is checked as one change; a later assignment of
-    the same field wins).
+def override(config, assignments: Sequence[str]):
+    """``config`` (a frozen dataclass: a ``Preset``, or any configuration) with every
+    ``'field=value'`` of ``assignments`` applied together, a field of a nested group named by dots
+    (``'policy.n_action_steps=8'`` for a preset); all are checked as one change, so that
+    ``policy.horizon=12 policy.n_action_steps=8`` passes, and a later assignment of the same field
+    wins.
 
     Raises:
       ValueError naming the assignment and what was expected: an unknown field (with the known
@@ -52,10 +55,17 @@ def override(preset: Preset, assignments: Sequence[str]) -> Preset:
     for text in assignments:
         name, equals, value = text.partition("=")
         if not equals or not name.strip():
-            raise ValueError(f"--set {text!r}: must look like part.field=value, e.g. "
-                             "policy.n_action_steps=8 or train.learning_rate=3e-4")
-        _place(preset, changes, name.strip().split("."), value.strip(), text)
-    return _apply(preset, changes, " ".join(assignments))
+            raise ValueError(f"--set {text!r}: must look like {_form(config)}")
+        _place(config, changes, name.strip().split("."), value.strip(), text)
+    return _apply(config, changes, " ".join(assignments))
+
+
+def _form(config) -> str:
+    """How an assignment to ``config`` is written, with an example."""
+    if isinstance(config, Preset):
+        return "part.field=value, e.g. policy.n_action_steps=8 or train.learning_rate=3e-4"
+    fields = ", ".join(sorted(f.name for f in dataclasses.fields(config)))
+    return f"field=value with a field of {type(config).__name__} ({fields})"
 
 
 def _place(obj, changes: dict, path: list[str], value: str, text: str) -> None:
