@@ -27,11 +27,11 @@ that cannot touch. Its handle is a bar along x on top of the front panel (centre
 top (``CABINET_TOP``): a top-down hand with closed fingers reaches behind or in front of it and
 the finger pads (which collide with ``GRASPABLE_BITS``, as the bar does) pull or push it along the
 slide axis by their normal force, and the fingers' own joint limits hold them: no friction is
-needed to move a drawer.
+needed to move a drawer. ``cabinet_footprint`` is the table area it covers, drawers pulled out.
 
-A bin (``bin_xml``) is four walls on the table (inner half side ``BIN_INNER_HALF``, height
-``BIN_WALL_HEIGHT``) around a patch of table that is its floor; the walls collide with cubes
-(``BIN_BITS``) only.
+A bin (``bin_xml``) is four walls on the table (inner half side ``BIN_INNER_HALF``, outer
+``BIN_OUTER_HALF``, height ``BIN_WALL_HEIGHT``) around a patch of table that is its floor; the
+walls collide with cubes (``BIN_BITS``) only.
 
 The free joint's 7 qpos are ``(x, y, z, qw, qx, qy, qz)`` and its 6 dofs ``(v, ω)``, linear first.
 """
@@ -67,6 +67,7 @@ HANDLE_Z = 0.11
 HANDLE_HALF = (0.035, 0.006, 0.006)
 
 BIN_INNER_HALF = 0.09
+BIN_OUTER_HALF = BIN_INNER_HALF + PANEL_HALF  # the walls' outer faces (they are PANEL_HALF thick)
 BIN_WALL_HEIGHT = 0.06
 
 
@@ -142,6 +143,15 @@ def cabinet_xml(name: str, pos, drawer_names: tuple[str, ...], travel: float, da
     ]
     drawers = [drawer_xml(d, k, travel, damping) for k, d in enumerate(drawer_names)]
     return f'<body name="{name}" pos="{_vec(pos)}">' + "".join(shell + drawers) + "</body>"
+
+
+def cabinet_footprint(travel: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``(centre, half extents)``, (x, y) in the cabinet's frame, of the rectangle that the cabinet
+    covers on the table with its drawers anywhere in ``[0, travel]``: the shell's footprint
+    (``CABINET_HALF``, which holds the closed drawers), stretched towards -y to the handles' front
+    face when the drawers are pulled out by ``travel``."""
+    front, back = FRONT_Y - HANDLE_HALF[1] - travel, CABINET_HALF[1]
+    return (0.0, (front + back) / 2), (CABINET_HALF[0], (back - front) / 2)
 
 
 def bin_xml(name: str, pos) -> str:

@@ -28,6 +28,9 @@ The scripted expert (``expert_plan``) dwells at home, with the gripper closed, b
 again between the drawers, with the same waypoint and the same dwell (at least n_obs_steps + 2
 control steps): the observation windows there nearly coincide (only cube 1 now lies in the bin)
 while the next motion differs (drawer 2, not drawer 1 again) - the paper's ambiguity.
+
+With a visual disturbance on, distractors keep clear of the cabinet with its drawers pulled out,
+the bin, and the hand's reach around the expert's way between them (``keep_out``).
 """
 
 import dataclasses
@@ -36,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tfdp_jax.sim import disturbance
 from tfdp_jax.sim import env as env_lib
 from tfdp_jax.sim import expert, objects
 from tfdp_jax.sim.robot import fr3
@@ -51,6 +55,7 @@ CUBE_MATERIALS = ("cube_red", "cube_blue")
 # Where the expert drops each cube, along x from the bin's centre: a held cube swings about the
 # pads' normal (y), so the cubes keep clear of the bin's x walls (more than 2.5 cm) and each other.
 BIN_DROP_X = (-0.04, 0.04)
+OBJECT_CLEARANCE = 0.02  # m, distractors keep at least this far from the cabinet and the bin
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,6 +104,16 @@ def drawers_xml(config: DrawersConfig) -> str:
     return cabinet + "".join(cubes) + objects.bin_xml("bin", (*config.bin_center, 0.0))
 
 
+def _halves(centre: jax.Array, half) -> disturbance.KeepOut:
+    """The rectangle of half extents ``half`` (x, y) about ``centre`` (2,), ``OBJECT_CLEARANCE``
+    around it, as the two capsules of its halves either side of x = ``centre[0]`` (one capsule
+    covers a square poorly)."""
+    quarter = half[0] / 2
+    left, right = (disturbance.KeepOut.box(centre + jnp.array([side * quarter, 0.0]), (quarter, half[1]),
+                                           margin=OBJECT_CLEARANCE) for side in (-1.0, 1.0))
+    return left + right
+
+
 class DrawersEnv(env_lib.Env):
     """The drawers task on the FR3 tabletop (see the module docstring)."""
 
@@ -135,6 +150,29 @@ class DrawersEnv(env_lib.Env):
         m = self.mjx_model
         pos = m.body_pos.at[self._cabinet_body, :2].set(state_info["cabinet_xy"])
         return m.replace(body_pos=pos.at[self._bin_body, :2].set(state_info["bin_xy"]))
+
+    def keep_out(self, state_info):
+        """The cabinet, its drawers anywhere in their travel, and the bin (``_halves``) and, for
+        each drawer, the hand's reach around the expert's way: along the handle from closed to
+        pulled ``open_travel`` (its hooks lie up to ``hook`` behind or in front of the bar), from
+        the cube's grasp point to its drop point in the bin, and from there back to the open
+        handle. Every waypoint of ``expert_plan`` lies within 2 ``waypoint_jitter`` of its nominal
+        x and y (the hooks' x jitter is twice the others')."""
+        cfg = self.config
+        cabinet, bin_xy = state_info["cabinet_xy"], state_info["bin_xy"]
+        centre, half = objects.cabinet_footprint(cfg.drawer_travel)
+        keep = _halves(cabinet + jnp.asarray(centre), half) + _halves(bin_xy, (objects.BIN_OUTER_HALF,) * 2)
+        reach = self.hand_reach + np.sqrt(2) * 2 * cfg.waypoint_jitter
+        hook = objects.HANDLE_HALF[1] + 2 * fr3.PAD_HALF[1] + cfg.hook_clearance
+        for k in range(DRAWERS):
+            closed = cabinet + jnp.array([self._drawer_x[k], objects.FRONT_Y])
+            opened = closed - jnp.array([0.0, cfg.open_travel])
+            grasp = cabinet + jnp.array([self._drawer_x[k], -cfg.open_travel])
+            drop = bin_xy + jnp.array([BIN_DROP_X[k], 0.0])
+            keep = (keep + disturbance.KeepOut.capsule(closed, opened, reach + hook)
+                    + disturbance.KeepOut.capsule(grasp, drop, reach)
+                    + disturbance.KeepOut.capsule(drop, opened, reach + hook))
+        return keep
 
     # ---------------------------------------------------------------------------- the rules
     def openings(self, state: env_lib.State) -> jax.Array:
