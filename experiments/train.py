@@ -15,8 +15,9 @@ samples/s, ...). A progress bar with rate and ETA goes to stderr. The batch size
 over ``--devices``); the image size comes from the data. Ctrl-C saves a checkpoint and stops;
 ``--resume`` continues from the latest one.
 
-``main`` is three steps: parse_args -> dataset folder (``--data``, or collected for ``--task``)
--> run_training [-> evaluation for ``--task``].
+``main`` is parse_args -> ``run_job`` (the configurations, the run folder, the data source and
+``EvalOptions``: the job as values, which ``experiments.replicate`` calls for each of its cells)
+-> dataset folder (``--data``, or collected for ``--task``) -> run_training [-> evaluation].
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import dataclasses
 import json
 import os
 import sys
+from collections.abc import Sequence
 
 import jax
 
@@ -45,13 +47,64 @@ from tfdp_jax.training import (CheckpointWriteError, NonFiniteLossError, record_
 SMOKE_EPISODES, SMOKE_EVAL_SEEDS = 1, "1"
 
 
+def _preset_default(value) -> str:
+    return f"the preset's: {by_preset(PRESETS, lambda p: value(p.policy))}"
+
+
+def _train_default(value) -> str:
+    return f"the preset's: {by_preset(PRESETS, lambda p: value(p.train))}"
+
+
+def add_recipe_flags(parser: argparse.ArgumentParser) -> None:
+    """The flags that build the configurations (``build_configs``): --preset, --devices, the run's
+    length, batch, rate, dtype, the policy settings, report and checkpoint intervals, --set and
+    --seed. ``experiments.train`` and ``experiments.replicate`` share them."""
+    parser.add_argument("--preset", default=None, choices=sorted(PRESETS),
+                        help="network and optimisation sizes (default: 'gpu', the paper's networks with "
+                             "the measured recipe, on an accelerator; 'quick' on a CPU)")
+    parser.add_argument("--devices", type=int, default=None, help="devices to split the batch over (default: all)")
+    length = parser.add_mutually_exclusive_group()
+    length.add_argument("--train-steps", type=int, default=None,
+                        help=f"optimiser steps (default: {_train_default(lambda c: c.num_steps)})")
+    length.add_argument("--epochs", type=float, default=None,
+                        help="passes over the training frames instead of --train-steps")
+    parser.add_argument("--batch-size", type=int, default=None,
+                        help=f"global batch (default: {_train_default(lambda c: c.batch_size)})")
+    parser.add_argument("--learning-rate", type=float, default=None,
+                        help=f"peak AdamW rate (default: {_train_default(lambda c: c.learning_rate)})")
+    parser.add_argument("--dtype", default=None, choices=tuple(DTYPES),
+                        help=f"computation dtype; parameters stay float32 (default: {_preset_default(lambda p: p.dtype)})")
+    recipe = parser.add_argument_group("policy settings")
+    recipe.add_argument("--crop-fraction", type=float, default=None,
+                        help=f"random / centre crop kept (default: {_preset_default(lambda p: p.crop_fraction)})")
+    recipe.add_argument("--n-action-steps", type=int, default=None,
+                        help=f"actions executed per prediction (default: {_preset_default(lambda p: p.n_action_steps)})")
+    recipe.add_argument("--field-floor", type=float, default=None,
+                        help="ambient fraction of the focused global view away from the trace "
+                             f"(default: {_preset_default(lambda p: p.rendering.focus_floor)})")
+    parser.add_argument("--log-every", type=int, default=None,
+                        help=f"steps between reports (default: {_train_default(lambda c: c.log_every)})")
+    parser.add_argument("--checkpoint-every", type=int, default=None,
+                        help=f"steps between checkpoints (default: {_train_default(lambda c: c.checkpoint_every)})")
+    parser.add_argument("--set", nargs="+", action="extend", default=[], metavar="PART.FIELD=VALUE",
+                        help="any configuration field, after the other flags, e.g. "
+                             "policy.n_action_steps=8 train.learning_rate=3e-4 "
+                             "policy.rendering.focus_floor=0.3 (tfdp_jax.presets)")
+    parser.add_argument("--seed", type=int, default=0, help="the training seed")
+
+
+def add_collection_flags(group) -> None:
+    """The flags of a sim task's demonstrations (``task_dataset``): --episodes, --image-size,
+    --data-root."""
+    group.add_argument("--episodes", type=int, default=None,
+                       help="demonstrations to collect (default: the paper's for the task; "
+                            f"{SMOKE_EPISODES} with --preset smoke)")
+    group.add_argument("--image-size", type=int, default=None,
+                       help=f"camera images (default: {_preset_default(lambda p: p.image_size)})")
+    group.add_argument("--data-root", default="data", help="where collected demonstrations are cached")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    def preset(value) -> str:
-        return f"the preset's: {by_preset(PRESETS, lambda p: value(p.policy))}"
-
-    def train_preset(value) -> str:
-        return f"the preset's: {by_preset(PRESETS, lambda p: value(p.train))}"
-
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=HelpFormatter)
     source = parser.add_mutually_exclusive_group(required=True)
@@ -60,49 +113,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="collect demonstrations of this sim task (if not cached), train, evaluate")
     parser.add_argument("--variant", default="tfdp", choices=VARIANTS)
     parser.add_argument("--sampler", default=None, choices=KINDS,
-                        help=f"generative core (default: {preset(lambda p: p.sampler)})")
-    parser.add_argument("--preset", default=None, choices=sorted(PRESETS),
-                        help="network and optimisation sizes (default: 'gpu', the paper's networks with "
-                             "the measured recipe, on an accelerator; 'quick' on a CPU)")
-    parser.add_argument("--devices", type=int, default=None, help="devices to split the batch over (default: all)")
-    length = parser.add_mutually_exclusive_group()
-    length.add_argument("--train-steps", type=int, default=None,
-                        help=f"optimiser steps (default: {train_preset(lambda c: c.num_steps)})")
-    length.add_argument("--epochs", type=float, default=None,
-                        help="passes over the training frames instead of --train-steps")
-    parser.add_argument("--batch-size", type=int, default=None,
-                        help=f"global batch (default: {train_preset(lambda c: c.batch_size)})")
-    parser.add_argument("--learning-rate", type=float, default=None,
-                        help=f"peak AdamW rate (default: {train_preset(lambda c: c.learning_rate)})")
-    parser.add_argument("--dtype", default=None, choices=tuple(DTYPES),
-                        help=f"computation dtype; parameters stay float32 (default: {preset(lambda p: p.dtype)})")
-    recipe = parser.add_argument_group("policy settings")
-    recipe.add_argument("--crop-fraction", type=float, default=None,
-                        help=f"random / centre crop kept (default: {preset(lambda p: p.crop_fraction)})")
-    recipe.add_argument("--n-action-steps", type=int, default=None,
-                        help=f"actions executed per prediction (default: {preset(lambda p: p.n_action_steps)})")
-    recipe.add_argument("--field-floor", type=float, default=None,
-                        help="ambient fraction of the focused global view away from the trace "
-                             f"(default: {preset(lambda p: p.rendering.focus_floor)})")
-    parser.add_argument("--log-every", type=int, default=None,
-                        help=f"steps between reports (default: {train_preset(lambda c: c.log_every)})")
-    parser.add_argument("--checkpoint-every", type=int, default=None,
-                        help=f"steps between checkpoints (default: {train_preset(lambda c: c.checkpoint_every)})")
-    parser.add_argument("--set", nargs="+", action="extend", default=[], metavar="PART.FIELD=VALUE",
-                        help="any configuration field, after the other flags, e.g. "
-                             "policy.n_action_steps=8 train.learning_rate=3e-4 "
-                             "policy.rendering.focus_floor=0.3 (tfdp_jax.presets)")
-    parser.add_argument("--seed", type=int, default=0, help="the training seed")
+                        help=f"generative core (default: {_preset_default(lambda p: p.sampler)})")
+    add_recipe_flags(parser)
     parser.add_argument("--out", default=None,
                         help="run folder (default: runs/[<task>_]<variant>_<sampler>_seed<S>)")
     parser.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     task = parser.add_argument_group("with --task")
-    task.add_argument("--episodes", type=int, default=None,
-                      help="demonstrations to collect (default: the paper's for the task; "
-                           f"{SMOKE_EPISODES} with --preset smoke)")
-    task.add_argument("--image-size", type=int, default=None,
-                      help=f"camera images (default: {preset(lambda p: p.image_size)})")
-    task.add_argument("--data-root", default="data", help="where collected demonstrations are cached")
+    add_collection_flags(task)
     task.add_argument("--eval-seeds", default=None,
                       help=f"closed-loop trials, '12' or '0-11' (default: the paper's 12; "
                            f"{SMOKE_EVAL_SEEDS} with --preset smoke); 'none' skips evaluation")
@@ -159,22 +176,43 @@ def build_configs(args: argparse.Namespace):
     return preset.policy, preset.train
 
 
-def run_training(args: argparse.Namespace, data_dir: str, evaluation=None):
-    """Loads ``data_dir``, trains with the flags' configuration; returns (policy, state, history, out).
+@dataclasses.dataclass(frozen=True)
+class EvalOptions:
+    """The closed-loop evaluation of a job on a sim task (``run_job``).
+
+    Attributes:
+      seeds: the trials' seeds.
+      sampler, sample_steps: evaluate with this sampler / number of sampling steps (None: the
+        trained ones; ``experiments.evaluate.with_sampler``).
+      max_steps: the episodes' time limit in control steps (None: the task's).
+      epochs: a learning curve: also evaluate at these epochs (``curve_epochs``).
+      out: the folder of the final evaluation's files (None: the run folder).
+    """
+
+    seeds: tuple[int, ...]
+    sampler: str | None = None
+    sample_steps: int | None = None
+    max_steps: int | None = None
+    epochs: tuple[float, ...] = ()
+    out: str | None = None
+
+
+def run_training(policy_config, config, out: str, data_dir: str, *, resume: bool = False,
+                 devices: int | None = None, evaluation=None, snapshot_epochs: Sequence[float] = ()):
+    """Loads ``data_dir``, trains ``policy_config`` with ``config`` into the run folder ``out`` on
+    the first ``devices`` local devices (None: all); returns (policy, state, history, out).
 
     ``evaluation``, if given, is called as ``evaluation(epochs, policy, state, out, final)`` at the
-    steps of ``--eval-epochs`` and after the last step.
+    steps of ``snapshot_epochs`` and after the last step.
     """
-    policy_config, config = build_configs(args)
-    out = run_folder(args)
-    if not args.resume:  # before anything is written into the folder
+    if not resume:  # before anything is written into the folder
         refuse_existing_run(out, config)
     else:
         recorded = recorded_training_data(out)
         if recorded is not None and recorded != os.path.abspath(data_dir):
             raise ValueError(f"{out}: --resume continues a run trained on {recorded}, not on "
                              f"{os.path.abspath(data_dir)} (training_data.json)")
-    devices = jax.local_devices()[:args.devices] if args.devices else jax.local_devices()
+    devices = jax.local_devices()[:devices] if devices else jax.local_devices()
     print(f"loading {data_dir}", file=sys.stderr)
     dataset = load_dataset(data_dir, policy_config.rendering, min_frames=policy_config.obs_steps)
     config = config.for_frames(dataset.num_frames)
@@ -186,7 +224,7 @@ def run_training(args: argparse.Namespace, data_dir: str, evaluation=None):
           f"({config.num_steps / per_epoch:.1f} epochs) -> {out}", file=sys.stderr)
     snapshots = {}
     if evaluation is not None:
-        for epochs in curve_epochs(args):
+        for epochs in snapshot_epochs:
             step = round(epochs * per_epoch)
             if not 1 <= step <= config.num_steps:
                 raise ValueError(f"--eval-epochs {epochs:g} lies outside the run's "
@@ -200,14 +238,14 @@ def run_training(args: argparse.Namespace, data_dir: str, evaluation=None):
     os.makedirs(out, exist_ok=True)
     record_training_data(out, data_dir, read_meta(data_dir).get("task"))
     bar = ProgressBar(config.num_steps)
-    with open(os.path.join(out, "metrics.jsonl"), "a" if args.resume else "w") as metrics:
+    with open(os.path.join(out, "metrics.jsonl"), "a" if resume else "w") as metrics:
         def progress(record):
             metrics.write(json.dumps(record) + "\n")
             metrics.flush()
             bar.update(record["step"], record["steps_per_s"], f"loss {record['loss']:.4f}")
         try:
             policy, state, history = train(policy_config, dataset, out, config, devices=devices,
-                                           resume=args.resume, progress=progress,
+                                           resume=resume, progress=progress,
                                            snapshot_steps=snapshots, on_snapshot=on_snapshot)
         finally:
             bar.close()
@@ -223,17 +261,17 @@ def run_folder(args: argparse.Namespace) -> str:
     return os.path.join("runs", f"{prefix}{policy.variant}_{policy.sampler}_seed{config.seed}")
 
 
-def curve_epochs(args: argparse.Namespace) -> list[float]:
-    """The learning curve's epochs of ``--eval-epochs`` ('50,100' -> [50.0, 100.0])."""
-    if not args.eval_epochs:
-        return []
+def curve_epochs(text: str | None) -> tuple[float, ...]:
+    """The learning curve's epochs of ``--eval-epochs`` ('50,100' -> (50.0, 100.0); None -> ())."""
+    if not text:
+        return ()
     try:
-        epochs = [float(part) for part in args.eval_epochs.split(",") if part.strip()]
+        epochs = [float(part) for part in text.split(",") if part.strip()]
     except ValueError:
-        raise ValueError(f"--eval-epochs must look like '50,100,150', got {args.eval_epochs!r}") from None
+        raise ValueError(f"--eval-epochs must look like '50,100,150', got {text!r}") from None
     if any(e <= 0 for e in epochs):
-        raise ValueError(f"--eval-epochs must be positive, got {args.eval_epochs!r}")
-    return sorted(set(epochs))
+        raise ValueError(f"--eval-epochs must be positive, got {text!r}")
+    return tuple(sorted(set(epochs)))
 
 
 def cache_mismatch(meta: dict, episodes: int, task_config: dict) -> str | None:
@@ -251,25 +289,23 @@ def cache_mismatch(meta: dict, episodes: int, task_config: dict) -> str | None:
     return None
 
 
-def task_dataset(args: argparse.Namespace) -> str:
-    """The dataset folder of ``--task``: collected now unless a complete one of the same task
-    configuration is cached."""
+def task_dataset(task: str, data_root: str, seed: int, image_size: int, episodes: int) -> str:
+    """The dataset folder ``<data_root>/<task>_<image_size>px_seed<seed>`` of ``episodes``
+    demonstrations of the sim ``task``: collected now unless a complete one of the same task
+    configuration is cached there."""
     from tfdp_jax.sim.demos import collect_demos, config_record
 
-    image_size = args.image_size or build_configs(args)[0].image_size
-    paper_episodes = TASKS[args.task].demonstrations
-    episodes = args.episodes or (SMOKE_EPISODES if args.preset == "smoke" else paper_episodes)
-    data_dir = os.path.join(args.data_root, f"{args.task}_{image_size}px_seed{args.seed}")
+    data_dir = os.path.join(data_root, f"{task}_{image_size}px_seed{seed}")
     meta_path = os.path.join(data_dir, "meta.json")
     if os.path.exists(meta_path):
         with open(meta_path) as f:
             reason = cache_mismatch(json.load(f), episodes,
-                                    config_record(TASKS[args.task].config_class(image_size=image_size)))
+                                    config_record(TASKS[task].config_class(image_size=image_size)))
         if reason is None:
             print(f"using the cached demonstrations in {data_dir}", file=sys.stderr)
             return data_dir
         print(f"not reusing {data_dir}: {reason}", file=sys.stderr)
-    print(f"collecting {episodes} {args.task} demonstrations ({image_size}x{image_size}) -> {data_dir}",
+    print(f"collecting {episodes} {task} demonstrations ({image_size}x{image_size}) -> {data_dir}",
           file=sys.stderr)
     bar = ProgressBar(episodes)
 
@@ -278,12 +314,12 @@ def task_dataset(args: argparse.Namespace) -> str:
                    f"demos ({report['attempted']} attempted)")
 
     try:
-        meta = collect_demos(args.task, episodes, data_dir, seed=args.seed, image_size=image_size,
+        meta = collect_demos(task, episodes, data_dir, seed=seed, image_size=image_size,
                              progress=progress)
     finally:
         bar.close()
     if meta["succeeded"] < episodes:
-        raise ValueError(f"the {args.task} expert succeeded in only {meta['succeeded']} of "
+        raise ValueError(f"the {task} expert succeeded in only {meta['succeeded']} of "
                          f"{meta['attempted']} attempts; {data_dir} is incomplete")
     return data_dir
 
@@ -300,29 +336,30 @@ def evaluation_seeds(args: argparse.Namespace) -> list[int] | None:
 
 
 class SnapshotEvaluation:
-    """The ``--task`` job's closed-loop evaluations during training (``run_training``'s
-    ``evaluation``): one compiled program for all of a run's snapshots. Each snapshot's results go
-    to ``<out>/curve/epoch_<E>/``, and a line per snapshot to ``<out>/curve.json``; the final one is
-    also ``<out>/results.json``."""
+    """A job's closed-loop evaluations during training (``run_training``'s ``evaluation``): one
+    compiled program for all of a run's snapshots on the sim ``task``, as ``options`` say. Each
+    snapshot's results go to ``<out>/curve/epoch_<E>/``, and a line per snapshot to
+    ``<out>/curve.json``; the final one to ``options.out`` (default: ``<out>``)'s ``results.json``."""
 
-    def __init__(self, args: argparse.Namespace, seeds: list[int]):
-        self.args, self.seeds = args, seeds
+    def __init__(self, task: str, options: EvalOptions):
+        self.task, self.options = task, options
         self.evaluator, self.curve, self.final = None, [], None
 
     def __call__(self, epochs: float, policy, state, out: str, final: bool) -> None:
         from experiments.evaluate import PolicyEvaluator, with_sampler
 
+        options = self.options
         if self.evaluator is None:
-            policy = with_sampler(policy, self.args.eval_sampler, self.args.sample_steps)
+            policy = with_sampler(policy, options.sampler, options.sample_steps)
             # The bar reports from inside the compiled rollout, and a program with host callbacks
             # is never stored in JAX's compilation cache: without a terminal to show it, leave it
             # out, so that a resumed or repeated run reuses the compiled evaluation.
             self.evaluator = PolicyEvaluator(
-                policy, self.seeds, task=self.args.task, max_steps=self.args.eval_max_steps,
+                policy, options.seeds, task=self.task, max_steps=options.max_steps,
                 show_bar=sys.stderr.isatty(),
                 progress=lambda message: print(message, file=sys.stderr, flush=True))
         step = int(state.step)
-        folder = out if final else os.path.join(out, "curve", f"epoch_{epochs:g}")
+        folder = (options.out or out) if final else os.path.join(out, "curve", f"epoch_{epochs:g}")
         results = self.evaluator(state.ema_params, folder, checkpoint=out, checkpoint_step=step,
                                  epochs=epochs)
         self.curve.append({"epochs": epochs, "step": step, "success_rate": results["success_rate"],
@@ -335,23 +372,68 @@ class SnapshotEvaluation:
 
 
 def run(args: argparse.Namespace) -> tuple[int, dict | None]:
-    """The job of ``args``: (exit code, the evaluation's results or None)."""
+    """The job of the command line ``args``: (exit code, the evaluation's results or None).
+    Every flag is checked here, before anything is collected, trained or written."""
     try:
-        with run_lock(run_folder(args)):  # taken first: a busy or read-only --out fails at once
-            return _run(args)
+        policy, config = build_configs(args)
+        seeds = evaluation_seeds(args)
+        epochs = curve_epochs(args.eval_epochs)
+        if epochs and seeds is None:
+            raise ValueError("--eval-epochs needs an evaluation: --task, and --eval-seeds not 'none'")
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2, None
+    evaluation = None if seeds is None else EvalOptions(
+        tuple(seeds), args.eval_sampler, args.sample_steps, args.eval_max_steps, epochs)
+    return run_job(policy, config, run_folder(args), task=args.task, data=args.data,
+                   data_root=args.data_root, image_size=args.image_size, evaluation=evaluation,
+                   episodes=args.episodes or (SMOKE_EPISODES if args.preset == "smoke" else None),
+                   resume=args.resume, devices=args.devices)
+
+
+def run_job(policy, config, out: str, *, task: str | None = None, data: str | None = None,
+            data_root: str = "data", episodes: int | None = None, image_size: int | None = None,
+            evaluation: EvalOptions | None = None, resume: bool = False,
+            devices: int | None = None) -> tuple[int, dict | None]:
+    """Trains ``policy`` (a ``PolicyConfig``) with ``config`` (a ``TrainConfig``) into the run
+    folder ``out`` and evaluates it: the job of ``python -m experiments.train``, as values.
+
+    Args:
+      task: the sim task; without ``data`` its demonstrations are collected (``task_dataset``:
+        ``episodes``, default the paper's count, of ``image_size``, default the policy's, with the
+        training seed, cached under ``data_root``).
+      data: a dataset folder to train on instead.
+      evaluation: the closed-loop evaluation on ``task`` (None: none).
+      resume: continue from the latest checkpoint in ``out`` (a run with nothing left to train
+        is evaluated from it).
+      devices: split the batch over the first ``devices`` local devices (None: all).
+
+    Returns:
+      (exit code, the final evaluation's results dict or None). Errors are printed as one line;
+      the code is 2 for a bad input, 1 for a fault (NaN loss, a full disk), 130 for Ctrl-C.
+    """
+    try:
+        with run_lock(out):  # taken first: a busy or read-only run folder fails at once
+            return _run_job(policy, config, out, task=task, data=data, data_root=data_root,
+                            episodes=episodes, image_size=image_size, evaluation=evaluation,
+                            resume=resume, devices=devices)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2, None
 
 
-def _run(args: argparse.Namespace) -> tuple[int, dict | None]:
+def _run_job(policy_config, config, out, *, task, data, data_root, episodes, image_size, evaluation,
+             resume, devices) -> tuple[int, dict | None]:
     try:
-        seeds = evaluation_seeds(args)
-        if curve_epochs(args) and seeds is None:  # checked before collection and training
-            raise ValueError("--eval-epochs needs an evaluation: --task, and --eval-seeds not 'none'")
-        evaluation = SnapshotEvaluation(args, seeds) if seeds is not None else None
-        data_dir = task_dataset(args) if args.task else args.data
-        _, state, history, out = run_training(args, data_dir, evaluation)
+        if evaluation is not None and task is None:
+            raise ValueError("an evaluation needs a sim task (--task)")
+        snapshots = SnapshotEvaluation(task, evaluation) if evaluation is not None else None
+        data_dir = data or task_dataset(task, data_root, config.seed,
+                                        image_size or policy_config.image_size,
+                                        episodes or TASKS[task].demonstrations)
+        _, state, history, out = run_training(
+            policy_config, config, out, data_dir, resume=resume, devices=devices,
+            evaluation=snapshots, snapshot_epochs=evaluation.epochs if evaluation else ())
     except KeyboardInterrupt:
         print("interrupted: the finished steps are checkpointed; continue with --resume "
               "(a run with nothing left to train evaluates its last checkpoint)", file=sys.stderr)
@@ -371,12 +453,13 @@ def _run(args: argparse.Namespace) -> tuple[int, dict | None]:
               f"{history['loss'][-10:].mean():.4f}; run folder {out}")
     else:
         print(f"nothing to train: the run in {out} is already at step {int(state.step)}")
-    if seeds is None:
+    if evaluation is None:
         return 0, None
-    results = evaluation.final
+    results = snapshots.final
     if results is None:  # a resumed run that had nothing left to train
-        results = run_evaluation(out, seeds, args.eval_sampler, args.sample_steps, out_dir=out,
-                                 task=args.task, max_steps=args.eval_max_steps, show_bar=sys.stderr.isatty(),
+        results = run_evaluation(out, evaluation.seeds, evaluation.sampler, evaluation.sample_steps,
+                                 out_dir=evaluation.out or out, task=task,
+                                 max_steps=evaluation.max_steps, show_bar=sys.stderr.isatty(),
                                  progress=lambda message: print(message, file=sys.stderr, flush=True))
     print(f"evaluation: compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s")
     print(summary_line(results))

@@ -96,7 +96,8 @@ def test_demonstrations_are_collected_once_and_then_reused(smoke_run, monkeypatc
         raise AssertionError("the cached demonstrations were collected again")
 
     monkeypatch.setattr(tfdp_jax.sim.demos, "collect_demos", collect_again)
-    assert train.task_dataset(args) == str(data_dir)
+    assert train.task_dataset("keyboard", args.data_root, args.seed, 32,
+                              train.SMOKE_EPISODES) == str(data_dir)
 
 
 def test_bad_evaluation_seeds_fail_before_anything_runs(tmp_path, monkeypatch, capsys):
