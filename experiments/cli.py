@@ -60,6 +60,20 @@ def renamed(parser: argparse.ArgumentParser, **replacements: str) -> None:
                             replacement=new)
 
 
+def comma_list(flag: str, text: str, known) -> list[str]:
+    """'keyboard,drawers' -> ['keyboard', 'drawers'], each one of ``known``.
+
+    Raises:
+      ValueError naming ``flag``, each unknown name (or an empty list) and the known ones.
+    """
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in known]
+    if unknown or not names:
+        raise ValueError(f"{flag}: unknown {', '.join(map(repr, unknown)) or 'empty list'}; "
+                         f"choose from {', '.join(known)}")
+    return names
+
+
 def by_preset(presets: dict, value) -> str:
     """'paper 40000, quick 3000, smoke 50': a field's default in each preset, for help strings."""
     return ", ".join(f"{name} {value(preset)}" for name, preset in sorted(presets.items()))

@@ -1,134 +1,223 @@
-"""Reproduce the paper's Table I in simulation: ``python -m experiments.replicate --task keyboard``.
+"""Reproduce the paper's tables in simulation: ``python -m experiments.replicate --tables 1,2,q3,q4``.
 
-For each variant it runs the keyboard job of ``experiments.train --task`` (demonstrations are
-collected once and shared), evaluates every variant on the same seeds, and writes into ``--out``
-``table.md`` (success per variant and where each failure happened, like the paper's Table I) and
-``replicate.json`` (the per-variant results behind it). A variant whose run folder already holds
-the results of the same seeds is not trained again, and an interrupted one resumes from its last
-checkpoint, so an interrupted replicate continues where it stopped when run again. Flags it does not know are passed to every variant's
-``experiments.train`` (e.g. ``--epochs 150 --dtype bfloat16 --batch-size 256``), so that all
-variants share one recipe.
+    python -m experiments.replicate [--tables 1,2,q3,q4] [--tasks keyboard,place_cube,drawers]
+        [--eval-seeds 24] [--cells PATTERN ...] [--disturbance 1] [--out DIR] [--dry-run]
+        [--preset P] [the recipe flags of experiments.train] [--set part.field=value ...]
+
+The tables need cells (``experiments.cells``): a cell ``task/variant/core`` is one trained policy
+evaluated with one generative core. Table 1 is every task x (dp, dp_histact, tfdp_trace, tfdp) at
+the preset's core; Table 2 evaluates the Table 1 checkpoints of (dp, tfdp_trace, tfdp) again with
+``--disturbance`` (no new training); Q4 is (drawers, keyboard) x (dp, tfdp) x (ddpm, ddim, flow),
+where DDPM and DDIM sample one network, trained with the preset's core where that is ddpm or ddim
+(``ddim`` in the gpu and quick presets, ``ddpm`` in paper), and flow has its own; Q3 reads the
+benchmark JSON in ``--bench-dir`` (``experiments.tables.read_benchmarks``) and trains nothing.
+
+For each cell in turn it collects the task's demonstrations if they are not cached under
+``--data-root`` (shared by all cells of the task), trains (``experiments.train.run_job``), evaluates
+clean and, for a Table 2 cell, disturbed, each evaluation's ``results.json`` and ``paths.npz``
+written into the cell's folder as soon as it is done. A cell whose results of the same seeds are
+there is skipped, and an interrupted cell resumes from its last checkpoint, so a replicate run
+again continues where it stopped. ``--cells`` picks cells by glob patterns ('keyboard/*',
+'*/tfdp/ddim', 'drawers/dp'), so that the work can be spread over several sessions into one
+``--out``; ``--dry-run`` lists the cells and which are finished, and runs nothing.
+
+Writes into ``--out`` (default ``runs/replicate_<preset>``): ``runs/<task>/<variant>_<sampler>/``
+(the training runs), ``cells/<task>/<variant>/<core>/`` (``results.json``, ``paths.npz``, and
+``disturbed_<L>/`` for Table 2), then ``tables.md`` and ``tables.json`` (every cell of the tables,
+'not run' where a cell has no results yet; ``experiments.tables``) and ``fig4_<task>.png`` (DP
+beside TF-DP, ``experiments.figures``; skipped with one line without matplotlib). The recipe flags
+(``--epochs 150 --dtype bfloat16 --batch-size 256``, ``--set policy.n_action_steps=8``, ...) apply
+to every cell; ``--set policy.sampler=KIND`` sets the core of Tables 1 and 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
 
-from experiments import train
-from experiments.cli import HelpFormatter, parse_seeds, renamed
-from tfdp_jax.diffusion import KINDS
-from tfdp_jax.policy import VARIANTS
-from tfdp_jax.presets import PRESETS
+from experiments import cells, evaluate, train
+from experiments.cli import HelpFormatter, comma_list, parse_seeds, renamed
+from experiments.evaluate import PATHS
+from experiments.figures import plot_outcome_paths, read_paths
+from experiments.tables import METHODS, read_benchmarks, tables_markdown, tables_record
+from tfdp_jax.sim.disturbance import LEVELS as DISTURBANCE_LEVELS
 from tfdp_jax.sim.tasks import TASKS
-
-
-def failure_cells(results: dict) -> str:
-    """'stage 3 wrong event (delete) x2; stage 0 time limit x1' from a results.json dict."""
-    counts: dict[str, int] = {}
-    for episode in results["episodes"]:
-        failure = episode["failure"]
-        if failure is None:
-            continue
-        what = f"stage {failure['stage']} {failure['reason']}"
-        if "event" in failure:
-            what += f" ({failure['event']})"
-        counts[what] = counts.get(what, 0) + 1
-    return "; ".join(f"{what} x{n}" for what, n in sorted(counts.items())) or "none"
-
-
-def table(task: str, rows: dict[str, dict]) -> str:
-    """The markdown table: variant, success rate, the paper's figure, failures by stage."""
-    paper = TASKS[task].paper_table_i
-    lines = ["| variant | success | successes / trials | paper (real FR3) | failures (stage reached, reason) |",
-             "|---|---:|---:|---:|---|"]
-    for variant, results in rows.items():
-        wins, trials = sum(results["success"]), len(results["success"])
-        reference = f"{paper[variant]:.2f} %" if variant in paper else "-"
-        lines.append(f"| {variant} | {100 * results['success_rate']:.2f} % | {wins} / {trials} "
-                     f"| {reference} | {failure_cells(results)} |")
-    return "\n".join(lines)
-
-
-def finished_results(run_dir: str, seeds: list[int]) -> dict | None:
-    """The results.json of a finished run in ``run_dir`` evaluated on ``seeds``, else None."""
-    path = os.path.join(run_dir, "results.json")
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        results = json.load(f)
-    return results if results.get("seeds") == seeds else None
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=HelpFormatter)
-    parser.add_argument("--task", default="keyboard", choices=sorted(TASKS))
-    parser.add_argument("--variants", default="dp,tfdp",
-                        help=f"comma-separated, from {','.join(VARIANTS)}")
+    parser.add_argument("--tables", default="1", help=f"comma-separated, from {','.join(cells.TABLES)}")
+    parser.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated, from {','.join(TASKS)}")
+    parser.add_argument("--cells", nargs="+", action="extend", default=[], metavar="PATTERN",
+                        help="run only the cells matching these glob patterns of task/variant/core, "
+                             "e.g. 'keyboard/*' '*/tfdp/ddim' (default: all the tables' cells)")
     parser.add_argument("--eval-seeds", default="24",
-                        help="evaluation trials of every variant: '24' (seeds 0-23), '0-23' or '1,5,7'")
-    parser.add_argument("--preset", default=None, choices=sorted(PRESETS),
-                        help="policy / training preset (default: experiments.train's, by backend)")
-    parser.add_argument("--sampler", default=None, choices=KINDS,
-                        help="generative core (default: the preset's)")
-    parser.add_argument("--train-steps", type=int, default=None,
-                        help="optimiser steps (default: the preset's)")
-    parser.add_argument("--seed", type=int, default=0, help="the training seed")
-    parser.add_argument("--data-root", default="data", help="where demonstrations are cached")
-    parser.add_argument("--out", default=None, help="default: runs/replicate_<task>_<preset>")
+                        help="evaluation trials of every cell: '24' (seeds 0-23), '0-23' or '1,5,7'")
+    parser.add_argument("--disturbance", type=int, default=1, choices=sorted(DISTURBANCE_LEVELS),
+                        help="the visual disturbance level of Table 2 (tfdp_jax.sim.disturbance)")
+    parser.add_argument("--eval-max-steps", type=int, default=None,
+                        help="the evaluation episodes' time limit in control steps (default: the task's)")
+    parser.add_argument("--bench-dir", default=os.path.join("benchmarks", "results"),
+                        help="the benchmark JSON that Q3 reads")
+    parser.add_argument("--out", default=None, help="default: runs/replicate_<preset>")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="list the cells and which are finished; run nothing, write nothing")
+    train.add_recipe_flags(parser)
+    train.add_collection_flags(parser.add_argument_group("demonstrations"))
     renamed(parser, steps="--train-steps (optimiser steps)",
-            seeds="--eval-seeds ('24' is seeds 0-23, as in experiments.train and evaluate)")
+            seeds="--eval-seeds ('24' is seeds 0-23, as in experiments.train and evaluate)",
+            task="--tasks TASK[,TASK...] (with --tables 1, the one task's Table I)",
+            variants="--cells 'TASK/VARIANT' ... (glob patterns of task/variant/core)",
+            sampler="--set policy.sampler=KIND (the core of Tables 1 and 2; Q4 runs every core)")
     return parser
 
 
-def main(argv=None) -> int:
-    parser = build_parser()
-    args, train_flags = parser.parse_known_args(argv)
-    args.preset = args.preset or train.default_preset()
-    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
-    unknown = [v for v in variants if v not in VARIANTS]
-    if unknown or not variants:
-        print(f"error: --variants must be a comma-separated subset of {VARIANTS}, got {args.variants!r}",
-              file=sys.stderr)
-        return 2
-    try:
-        seeds = parse_seeds(args.eval_seeds)
-    except ValueError as error:
-        print(f"error: --eval-seeds: {error}", file=sys.stderr)
-        return 2
-    out = args.out or os.path.join("runs", f"replicate_{args.task}_{args.preset}")
-    os.makedirs(out, exist_ok=True)
-    rows = {}
-    for variant in variants:
-        flags = ["--task", args.task, "--variant", variant, "--preset", args.preset,
-                 "--eval-seeds", args.eval_seeds, "--seed", str(args.seed),
-                 "--data-root", args.data_root, "--out", os.path.join(out, variant), "--resume"]
-        if args.sampler:
-            flags += ["--sampler", args.sampler]
-        if args.train_steps:
-            flags += ["--train-steps", str(args.train_steps)]
-        flags += train_flags
-        results = finished_results(os.path.join(out, variant), seeds)
-        if results is not None:
-            print(f"== {variant}: reusing {os.path.join(out, variant, 'results.json')}", file=sys.stderr)
-        else:
-            print(f"== {variant}: python -m experiments.train {' '.join(flags)}", file=sys.stderr,
-                  flush=True)
-            code, results = train.run(train.parse_args(flags))
-            if code != 0:
-                return code
-        rows[variant] = results
-        with open(os.path.join(out, "replicate.json"), "w") as f:
-            json.dump({"task": args.task, "preset": args.preset, "train_flags": train_flags,
-                       "variants": rows}, f, indent=2)
-    markdown = table(args.task, rows)
-    with open(os.path.join(out, "table.md"), "w") as f:
-        f.write(markdown + "\n")
-    print(markdown)
+def cell_configs(args: argparse.Namespace, cell: cells.Cell, core: str):
+    """(PolicyConfig, TrainConfig) of ``cell``: the recipe flags and --set with the cell's
+    variant and the sampler its network is trained with (``cells.network``)."""
+    policy, config = train.build_configs(argparse.Namespace(**vars(args), variant=cell.variant, sampler=None))
+    return dataclasses.replace(policy, sampler=cells.network(cell.core, core)), config
+
+
+def tables_core(args: argparse.Namespace) -> str:
+    """The core of Tables 1 and 2: the preset's sampler after the flags and --set."""
+    return train.build_configs(argparse.Namespace(**vars(args), variant="tfdp", sampler=None))[0].sampler
+
+
+def status(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> str:
+    """'finished', or what is left of the cell."""
+    left = []
+    if cells.finished_results(cells.cell_folder(args.out, cell), seeds) is None:
+        left.append("clean")
+    if disturbed and cells.finished_results(cells.cell_folder(args.out, cell, args.disturbance), seeds,
+                                            args.disturbance) is None:
+        left.append(f"disturbed_{args.disturbance}")
+    if not left:
+        return "finished"
+    run = cells.run_folder(args.out, cell, core)
+    checkpoints = os.path.join(run, "checkpoints")
+    trained = os.path.isdir(checkpoints) and os.listdir(checkpoints)
+    return f"to run: {' + '.join(left)}" + (f" (resumes {run})" if trained else "")
+
+
+def run_cell(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> int:
+    """Trains (or resumes) and evaluates one cell, skipping what is finished; the exit code."""
+    run = cells.run_folder(args.out, cell, core)
+    clean_folder = cells.cell_folder(args.out, cell)
+    policy, config = cell_configs(args, cell, core)
+    sampler = None if cell.core == policy.sampler else cell.core  # the other of ddpm / ddim
+    if cells.finished_results(clean_folder, seeds) is None:
+        print(f"== {cell.name}: training {run}, evaluating into {clean_folder}", file=sys.stderr, flush=True)
+        evaluation = train.EvalOptions(tuple(seeds), sampler=sampler, max_steps=args.eval_max_steps,
+                                       out=clean_folder)
+        episodes = args.episodes or (train.SMOKE_EPISODES if args.preset == "smoke" else None)
+        code, _ = train.run_job(policy, config, run, task=cell.task, data_root=args.data_root,
+                                episodes=episodes, image_size=args.image_size, evaluation=evaluation,
+                                resume=True, devices=args.devices)
+        if code != 0:
+            return code
+    folder = cells.cell_folder(args.out, cell, args.disturbance)
+    if disturbed and cells.finished_results(folder, seeds, args.disturbance) is None:
+        print(f"== {cell.name}: evaluating {run} at disturbance {args.disturbance} into {folder}",
+              file=sys.stderr, flush=True)
+        try:
+            evaluate.run_evaluation(run, seeds, sampler, out_dir=folder, task=cell.task,
+                                    max_steps=args.eval_max_steps, disturbance=args.disturbance,
+                                    show_bar=sys.stderr.isatty(),
+                                    progress=lambda message: print(message, file=sys.stderr, flush=True))
+        except KeyboardInterrupt:
+            print("interrupted: the disturbed evaluation stopped before its results", file=sys.stderr)
+            return 130
+        except (ValueError, FileNotFoundError) as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+        except OSError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 1
     return 0
+
+
+def write_tables(args, tables, tasks, core, seeds) -> str:
+    """Writes tables.md and tables.json of every cell of ``tables`` found finished in --out, then
+    the figures; returns the markdown."""
+    every = cells.plan(tables, tasks, core)
+    clean = {c.name: r for c in every if (r := cells.finished_results(cells.cell_folder(args.out, c), seeds))}
+    disturbed = {c.name: r for c in every if every[c] and (r := cells.finished_results(
+        cells.cell_folder(args.out, c, args.disturbance), seeds, args.disturbance))}
+    benchmarks = read_benchmarks(args.bench_dir) if "q3" in tables else {}
+    markdown = tables_markdown(tables, clean, disturbed, tasks, core, args.disturbance, benchmarks,
+                               args.bench_dir)
+    with open(os.path.join(args.out, "tables.md"), "w") as f:
+        f.write(markdown)
+    record = tables_record(tables, clean, disturbed, tasks, core, args.disturbance, benchmarks)
+    record.update(preset=args.preset, eval_seeds=list(seeds))
+    with open(os.path.join(args.out, "tables.json"), "w") as f:
+        json.dump(record, f, indent=2)
+    write_figures(args.out, tasks, core, clean)
+    return markdown
+
+
+def write_figures(out: str, tasks, core: str, clean: dict) -> None:
+    """fig4_<task>.png for each task with a finished dp or tfdp cell at ``core`` (its
+    ``paths.npz``)."""
+    for task in tasks:
+        found = {v: cells.Cell(task, v, core) for v in ("dp", "tfdp")}
+        paths = {v: os.path.join(cells.cell_folder(out, c), PATHS) for v, c in found.items()
+                 if c.name in clean}
+        if not any(os.path.exists(p) for p in paths.values()):
+            continue
+        panels = [(METHODS[v], read_paths(paths[v]) if os.path.exists(paths.get(v, "")) else None)
+                  for v in found]
+        try:
+            plot_outcome_paths(panels, os.path.join(out, f"fig4_{task}.png"),
+                               title=f"{task}: TCP paths ({core})")
+        except ModuleNotFoundError as error:
+            print(f"skipped the fig4 figures ({error.name} is missing: pip install -e '.[viz]')",
+                  file=sys.stderr)
+            return
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.preset is None:
+        args.preset = train.default_preset()
+        print(f"preset {args.preset!r} (by JAX's backend; --preset chooses)", file=sys.stderr)
+    try:
+        tables = comma_list("--tables", args.tables, cells.TABLES)
+        tasks = [t for t in TASKS if t in comma_list("--tasks", args.tasks, list(TASKS))]
+        try:
+            seeds = parse_seeds(args.eval_seeds)
+        except ValueError as error:
+            raise ValueError(f"--eval-seeds: {error}") from None
+        if any(a.partition("=")[0].strip() == "policy.variant" for a in args.set):
+            raise ValueError("--set policy.variant: the cells choose the variant (--cells)")
+        core = tables_core(args)
+        planned = cells.plan(tables, tasks, core)
+        chosen = cells.select(planned, args.cells)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    args.out = args.out or os.path.join("runs", f"replicate_{args.preset}")
+    width = max((len(c.name) for c in chosen), default=0)
+    lines = [f"{c.name:<{width}}  {status(args, c, planned[c], core, seeds)}" for c in chosen]
+    finished = sum(line.endswith("finished") for line in lines)
+    print("\n".join(lines + [f"{finished} of {len(chosen)} cells finished "
+                             f"({len(planned)} in tables {','.join(tables)}; core {core}; {args.out})"]),
+          file=sys.stderr)
+    if args.dry_run:
+        return 0
+    os.makedirs(args.out, exist_ok=True)
+    code = 0
+    for cell in chosen:
+        code = run_cell(args, cell, planned[cell], core, seeds)
+        if code != 0:
+            break
+    print(write_tables(args, tables, tasks, core, seeds))
+    return code
 
 
 if __name__ == "__main__":

@@ -186,12 +186,32 @@ def test_unparsable_seeds_fail_before_anything_loads(main, flags, message, capsy
     (evaluate.main, ["--checkpoint", "run", "--seeds", "0-3"], "--seeds", "--eval-seeds"),
     (replicate.main, ["--seeds", "24"], "--seeds", "--eval-seeds"),
     (replicate.main, ["--steps", "9"], "--steps", "--train-steps"),
+    (replicate.main, ["--task", "keyboard"], "--task", "--tasks"),
+    (replicate.main, ["--variants", "dp,tfdp"], "--variants", "--cells 'TASK/VARIANT'"),
+    (replicate.main, ["--sampler", "flow"], "--sampler", "--set policy.sampler=KIND"),
 ])
 def test_a_renamed_flag_names_its_replacement(main, flags, old, new, capsys):
     with pytest.raises(SystemExit) as exit_:
         main(flags)
     assert exit_.value.code == 2
     assert f"{old} was renamed: use {new}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--tables", "1,3"], "--tables: unknown '3'; choose from 1, 2, q3, q4"),
+    (["--tasks", "keyboard,kyboard"], "--tasks: unknown 'kyboard'; choose from place_cube, keyboard, drawers"),
+    (["--tables", "1", "--tasks", "keyboard", "--cells", "keybord/*"],
+     "--cells: 'keybord/*' matches none of the tables' cells (keyboard/dp/ddim, keyboard/dp_histact/ddim"),
+    (["--set", "policy.variant=dp"], "--set policy.variant: the cells choose the variant (--cells)"),
+])
+def test_a_bad_replicate_table_task_or_cell_names_the_flag_and_the_choices(flags, message, monkeypatch,
+                                                                            capsys):
+    def no_job(*_, **__):
+        raise AssertionError("a cell ran despite a bad flag")
+
+    monkeypatch.setattr(train, "run_job", no_job)
+    assert replicate.main([*flags, "--preset", "quick"]) == 2
+    assert message in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("assignment, message", [

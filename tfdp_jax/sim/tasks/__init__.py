@@ -2,7 +2,7 @@
 
 Each task registers a ``TaskSpec`` in ``TASKS``: its ``Env`` subclass and config dataclass, the
 paper's number of demonstrations and its real-robot success rates for the task (Table I: clean
-scene; Table II: visual disturbances; %, 12 trials each). Everything that needs a fact about a task
+scene; Table II: visual disturbances; its Q4 table: other generative cores; %, 12 trials each). Everything that needs a fact about a task
 (``make_env``, the CLIs' ``--task`` choices, demonstration counts, table writers, the event names in
 summaries) reads it from here. Adding a task: a file with its config and env, and one entry below.
 """
@@ -27,6 +27,9 @@ class TaskSpec:
       demonstrations: the paper's number of demonstrations for the task.
       paper_table_i: variant -> the paper's success rate (%) in the clean scene.
       paper_table_ii: variant -> the paper's success rate (%) under visual disturbances.
+      paper_q4: core (``tfdp_jax.diffusion.KINDS``) -> variant -> the paper's success rate (%)
+        with that generative core (its Q4 table: DDIM-10 and flow matching, drawers only); the
+        paper's DDPM figures are those of Table I.
       ambiguity_horizon_s: seconds after the repeated observation window (the MA² state) by which
         the expert's two continuations have parted (what the contract test checks).
     """
@@ -37,6 +40,7 @@ class TaskSpec:
     paper_table_i: dict[str, float]
     paper_table_ii: dict[str, float]
     ambiguity_horizon_s: float
+    paper_q4: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
 
     @property
     def event_names(self) -> tuple[str, ...]:
@@ -59,7 +63,8 @@ TASKS: dict[str, TaskSpec] = {
         env_class=DrawersEnv, config_class=DrawersConfig, demonstrations=50,
         paper_table_i={"dp": 8.33, "dp_histact": 0.00, "tfdp_trace": 66.67, "tfdp": 83.33},
         paper_table_ii={"dp": 8.33, "tfdp_trace": 58.33, "tfdp": 83.33},
-        ambiguity_horizon_s=2.5),
+        ambiguity_horizon_s=2.5,
+        paper_q4={"ddim": {"dp": 0.00, "tfdp": 66.67}, "flow": {"dp": 0.00, "tfdp": 58.33}}),
 }
 """The registered tasks: the paper's three."""
 
