@@ -308,7 +308,7 @@ def precomputed(pair, monkeypatch):
     return ["--eval-seeds", "3,11", "--max-steps", str(SHORT_STEPS)]
 
 
-def test_without_matplotlib_the_results_are_written_and_one_line_names_the_extra(run_folder, precomputed,
+def test_without_matplotlib_the_results_are_written_and_one_line_names_the_extra(run_folder, precomputed, pair,
                                                                                  tmp_path, monkeypatch, capsys):
     from experiments.evaluate import main
 
@@ -317,7 +317,11 @@ def test_without_matplotlib_the_results_are_written_and_one_line_names_the_extra
     assert main(["--checkpoint", run_folder, *precomputed, "--out", str(out)]) == 0
     results = json.loads((out / "results.json").read_text())
     assert results["seeds"] == [3, 11] and results["success"] == [False, False]
-    assert results["files"] == {"results": str(out / "results.json")}
+    assert results["files"] == {"results": str(out / "results.json"), "paths": str(out / "paths.npz")}
+    _, rollouts = pair
+    paths = np.load(out / "paths.npz")
+    np.testing.assert_array_equal(paths["tcp_path"], np.asarray(rollouts.tcp_path))
+    np.testing.assert_array_equal(paths["steps"], np.asarray(rollouts.steps))
     assert not (out / "trajectories.png").exists()
     skipped = [line for line in capsys.readouterr().err.splitlines() if "skipped" in line]
     assert skipped == ["skipped the trajectories (matplotlib is missing: pip install -e '.[viz]')"]
