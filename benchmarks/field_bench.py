@@ -12,8 +12,9 @@ warm-up and is excluded; each timing blocks until the result is ready and is the
 of several rounds, the estimate least disturbed by other work on a shared machine (the JSON also
 keeps the median and the first call's time, which includes compilation). The speed-ups are
 naive / separable and the paper's ~1.2 ms / separable.
-(A plain vmap of the naive sum at batch 256 took XLA minutes to compile on an H100; the chunked
-map compiles in seconds and computes the same T·H·W exponentials per frame.)
+(The naive sum is a chunked map over frames rather than a plain vmap, whose T·H·W broadcast at
+batch 256 takes XLA minutes to compile (``benchmarks/RESULTS.md``); it computes the same
+exponentials per frame.)
 
     python -m benchmarks.field_bench [--quick] [--json FILE]
 

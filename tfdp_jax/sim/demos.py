@@ -92,11 +92,10 @@ def expert_episode(env: Env, rng: jax.Array, render: bool = True):
 
 
 def default_batch_size() -> int:
-    """Episodes per collection rollout: 32 on an accelerator, where batching is nearly free (one
-    H100 stepped 64 envs in the time of one, ``benchmarks/RESULTS.md``), so the paper's 30
-    demonstrations are one compiled call; 1 on the CPU, where the vmapped physics
-    (``mjx.kinematics`` under ``vmap``) cost ~100x a single env's per env-step on the 2-core
-    development machine while an unbatched 180-step episode ran in ~0.4 s."""
+    """Episodes per collection rollout: 32 on an accelerator, where batching is nearly free, so
+    the paper's 30 demonstrations are one compiled call; 1 on the CPU, where the vmapped physics
+    (``mjx.kinematics`` under ``vmap``) costs far more per env-step than a single env's (the
+    timings of both are in ``benchmarks/RESULTS.md``)."""
     return 1 if jax.default_backend() == "cpu" else 32
 
 
