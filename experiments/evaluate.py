@@ -259,33 +259,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def exit_code(evaluation: Callable[[], dict], interrupted: str) -> tuple[int, dict | None]:
+    """Runs ``evaluation()`` for a command line: (0, its results), or, having printed why, (130,
+    None) on Ctrl-C (``interrupted`` says what is lost), (2, None) on a bad input, (1, None) on a
+    failed read or write."""
+    try:
+        return 0, evaluation()
+    except KeyboardInterrupt:
+        print(f"interrupted: {interrupted}", file=sys.stderr)
+        return 130, None
+    except (ValueError, FileNotFoundError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2, None
+    except OSError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1, None
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    try:
+
+    def evaluation() -> dict:
         try:
             seeds = parse_seeds(args.eval_seeds)
         except ValueError as error:
             raise ValueError(f"--eval-seeds: {error}") from None
-        results = run_evaluation(args.checkpoint, seeds, args.sampler, args.sample_steps, args.out,
-                                 args.video,
-                                 progress=lambda message: print(message, file=sys.stderr, flush=True),
-                                 task=args.task, max_steps=args.max_steps,
-                                 sampler_rng_seed=args.sampler_seed, show_bar=sys.stderr.isatty(), demos=args.demos,
-                                 disturbance=args.disturbance)
-    except KeyboardInterrupt:
-        print("interrupted: the evaluation stopped before its results; nothing was written",
-              file=sys.stderr)
-        return 130
-    except (ValueError, FileNotFoundError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    except OSError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    print(f"compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s "
-          f"({len(results['seeds'])} seeds x {results['max_steps']} steps)")
-    print(summary_line(results))
-    return 0
+        return run_evaluation(args.checkpoint, seeds, args.sampler, args.sample_steps, args.out,
+                              args.video,
+                              progress=lambda message: print(message, file=sys.stderr, flush=True),
+                              task=args.task, max_steps=args.max_steps,
+                              sampler_rng_seed=args.sampler_seed, show_bar=sys.stderr.isatty(),
+                              demos=args.demos, disturbance=args.disturbance)
+
+    code, results = exit_code(evaluation, "the evaluation stopped before its results; nothing was written")
+    if code == 0:
+        print(f"compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s "
+              f"({len(results['seeds'])} seeds x {results['max_steps']} steps)")
+        print(summary_line(results))
+    return code
 
 
 if __name__ == "__main__":

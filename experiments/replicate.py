@@ -124,20 +124,13 @@ def run_cell(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> int:
     if disturbed and cells.finished_results(folder, seeds, args.disturbance) is None:
         print(f"== {cell.name}: evaluating {run} at disturbance {args.disturbance} into {folder}",
               file=sys.stderr, flush=True)
-        try:
-            evaluate.run_evaluation(run, seeds, sampler, out_dir=folder, task=cell.task,
-                                    max_steps=args.eval_max_steps, disturbance=args.disturbance,
-                                    show_bar=sys.stderr.isatty(),
-                                    progress=lambda message: print(message, file=sys.stderr, flush=True))
-        except KeyboardInterrupt:
-            print("interrupted: the disturbed evaluation stopped before its results", file=sys.stderr)
-            return 130
-        except (ValueError, FileNotFoundError) as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 2
-        except OSError as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 1
+        code, _ = evaluate.exit_code(
+            lambda: evaluate.run_evaluation(
+                run, seeds, sampler, out_dir=folder, task=cell.task, max_steps=args.eval_max_steps,
+                disturbance=args.disturbance, show_bar=sys.stderr.isatty(),
+                progress=lambda message: print(message, file=sys.stderr, flush=True)),
+            "the disturbed evaluation stopped before its results")
+        return code
     return 0
 
 
