@@ -15,7 +15,7 @@ import sys
 import numpy as np
 
 from tfdp_jax.sim import TASKS
-from tfdp_jax.sim.demos import collect_demos
+from tfdp_jax.data.collect import collect_demos
 
 
 def parse_args(argv=None):

@@ -156,7 +156,7 @@ def _write_json(data: dict, path: str) -> None:
 
 def demo_reset_keys(data_dir: str, episodes: Sequence[int]):
     """uint32[N, 2]: the keys the sim demonstrations ``episodes`` of ``data_dir`` were reset from
-    (``meta.json``'s ``reset_keys``, written by ``tfdp_jax.sim.demos.collect_demos``)."""
+    (``meta.json``'s ``reset_keys``, written by ``tfdp_jax.data.collect.collect_demos``)."""
     import numpy as np
 
     from tfdp_jax.data.episode import read_meta

@@ -293,7 +293,8 @@ def task_dataset(task: str, data_root: str, seed: int, image_size: int, episodes
     """The dataset folder ``<data_root>/<task>_<image_size>px_seed<seed>`` of ``episodes``
     demonstrations of the sim ``task``: collected now unless a complete one of the same task
     configuration is cached there."""
-    from tfdp_jax.sim.demos import collect_demos, config_record
+    from tfdp_jax.data.collect import collect_demos
+    from tfdp_jax.sim.demos import config_record
 
     data_dir = os.path.join(data_root, f"{task}_{image_size}px_seed{seed}")
     meta_path = os.path.join(data_dir, "meta.json")

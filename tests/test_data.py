@@ -8,10 +8,12 @@ import json
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tfdp_jax.data import EpisodeFormatError, TraceRendering, load_dataset, read_episode, sample_windows
+from tfdp_jax.data import (EpisodeFormatError, TraceRendering, center_crop, crop_shape, load_dataset, random_crop,
+                           random_crop_offsets, read_episode, read_meta, sample_windows, save_meta)
 from tfdp_jax.data.synthetic import synthetic_episode, write_synthetic_dataset
 
 LENGTHS = (12, 9)
@@ -133,6 +135,25 @@ def _reference_window(t, bounds, n_obs, horizon):
     return obs, act
 
 
+def test_meta_is_written_whole_or_not_at_all(tmp_path):
+    meta = {"task": "t", "control_hz": 10, "action_layout": ["x", "y", "z", "grip"], "reset_keys": [[0, 1]]}
+    save_meta(str(tmp_path), meta)
+    assert json.loads((tmp_path / "meta.json").read_text()) == meta == read_meta(str(tmp_path))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["meta.json"]  # no temporary file left
+    path = os.path.join(str(tmp_path), "meta.json")
+    for bad, message in [([1, 2], "must hold a JSON object, got list"),
+                         (dict(meta, control_hz=0), "field 'control_hz' must be a positive number, got 0"),
+                         (dict(meta, control_hz="10"), "field 'control_hz' must be a positive number"),
+                         (dict(meta, action_layout="xyz"), "field 'action_layout' must be a list of names"),
+                         (dict(meta, seed=np.int64(3)), "not JSON serializable")]:
+        with pytest.raises((EpisodeFormatError, TypeError), match=message) as error:
+            save_meta(str(tmp_path), bad)
+        if error.type is EpisodeFormatError:
+            assert str(error.value).startswith(path)
+        # the earlier meta.json is untouched and nothing else appeared
+        assert read_meta(str(tmp_path)) == meta and sorted(p.name for p in tmp_path.iterdir()) == ["meta.json"]
+
+
 def test_sampled_windows_are_padded_dataset_windows_with_random_crops(dataset):
     n_obs, horizon, crop = 3, 8, (29, 29)
     batch = jax.jit(lambda d, k: sample_windows(d, k, n_obs, horizon, crop))(
@@ -194,3 +215,32 @@ def test_trace_views_are_the_papers_equations_of_the_history_so_far(dataset, epi
     far = [(v, u) for v in range(SIZE) for u in range(SIZE)
            if _distance_to_polyline(np.array([u, v], float), uv) > RENDERING.trace_thickness / 2 + 1]
     assert far and all(trace[v, u].max() == 0 for v, u in far)
+
+
+# ----------------------------------------------------------------------------- crops
+
+
+def test_random_crop_matches_numpy_slicing_at_its_offsets():
+    images = np.arange(3 * 2 * 10 * 12 * 3, dtype=np.int32).reshape(3, 2, 10, 12, 3).astype(np.uint8)
+    key = jax.random.key(5)
+    offsets = np.asarray(random_crop_offsets(key, images.shape, 7, 9))
+    crops = jax.jit(random_crop, static_argnums=(2, 3))(key, images, 7, 9)
+    assert offsets.shape == (3, 2, 2) and crops.shape == (3, 2, 7, 9, 3) and crops.dtype == jnp.uint8
+    for n in range(3):
+        for t in range(2):
+            r, c = offsets[n, t]
+            np.testing.assert_array_equal(crops[n, t], images[n, t, r : r + 7, c : c + 9])
+    assert len({tuple(o) for o in offsets.reshape(-1, 2)}) > 1  # per-image offsets
+
+
+def test_random_crop_offsets_cover_the_valid_range():
+    offsets = np.asarray(random_crop_offsets(jax.random.key(6), (4000, 10, 12, 3), 7, 9))
+    assert set(offsets[:, 0]) == {0, 1, 2, 3} and set(offsets[:, 1]) == {0, 1, 2, 3}
+
+
+def test_center_crop_and_crop_shape():
+    images = np.random.default_rng(0).integers(0, 255, (2, 10, 13, 3)).astype(np.uint8)
+    np.testing.assert_array_equal(center_crop(images, 7, 9), images[:, 1:8, 2:11])
+    assert crop_shape(128, 128) == (115, 115) and crop_shape(240, 320) == (216, 288)
+    with pytest.raises(ValueError, match="crop"):
+        center_crop(images, 11, 9)

@@ -15,10 +15,6 @@ from tfdp_jax.models import (
     ImageEncoder,
     ResNet18,
     SpatialSoftmax,
-    center_crop,
-    crop_shape,
-    random_crop,
-    random_crop_offsets,
     sinusoidal_embedding,
     spatial_softmax,
 )
@@ -196,35 +192,6 @@ def test_spatial_softmax_module_is_1x1_conv_then_keypoints():
     maps = features @ kernel + np.asarray(params["keypoint_conv"]["bias"])
     expected = spatial_softmax_numpy(maps, 1.0).reshape(2, 6)  # (x0, y0, x1, y1, x2, y2)
     np.testing.assert_allclose(module.apply({"params": params}, features), expected, atol=1e-5)
-
-
-# ----------------------------------------------------------------------------- crops
-
-
-def test_random_crop_matches_numpy_slicing_at_its_offsets():
-    images = np.arange(3 * 2 * 10 * 12 * 3, dtype=np.int32).reshape(3, 2, 10, 12, 3).astype(np.uint8)
-    key = jax.random.key(5)
-    offsets = np.asarray(random_crop_offsets(key, images.shape, 7, 9))
-    crops = jax.jit(random_crop, static_argnums=(2, 3))(key, images, 7, 9)
-    assert offsets.shape == (3, 2, 2) and crops.shape == (3, 2, 7, 9, 3) and crops.dtype == jnp.uint8
-    for n in range(3):
-        for t in range(2):
-            r, c = offsets[n, t]
-            np.testing.assert_array_equal(crops[n, t], images[n, t, r : r + 7, c : c + 9])
-    assert len({tuple(o) for o in offsets.reshape(-1, 2)}) > 1  # per-image offsets
-
-
-def test_random_crop_offsets_cover_the_valid_range():
-    offsets = np.asarray(random_crop_offsets(jax.random.key(6), (4000, 10, 12, 3), 7, 9))
-    assert set(offsets[:, 0]) == {0, 1, 2, 3} and set(offsets[:, 1]) == {0, 1, 2, 3}
-
-
-def test_center_crop_and_crop_shape():
-    images = np.random.default_rng(0).integers(0, 255, (2, 10, 13, 3)).astype(np.uint8)
-    np.testing.assert_array_equal(center_crop(images, 7, 9), images[:, 1:8, 2:11])
-    assert crop_shape(128, 128) == (115, 115) and crop_shape(240, 320) == (216, 288)
-    with pytest.raises(ValueError, match="crop"):
-        center_crop(images, 11, 9)
 
 
 # ----------------------------------------------------------------------------- MLP

@@ -90,23 +90,23 @@ def test_demonstrations_are_collected_once_and_then_reused(smoke_run, monkeypatc
     with np.load(data_dir / "episode_000.npz") as episode:
         assert episode["global"].shape[1:3] == (32, 32)
 
-    import tfdp_jax.sim.demos
+    import tfdp_jax.data.collect
 
     def collect_again(*_, **__):
         raise AssertionError("the cached demonstrations were collected again")
 
-    monkeypatch.setattr(tfdp_jax.sim.demos, "collect_demos", collect_again)
+    monkeypatch.setattr(tfdp_jax.data.collect, "collect_demos", collect_again)
     assert train.task_dataset("keyboard", args.data_root, args.seed, 32,
                               train.SMOKE_EPISODES) == str(data_dir)
 
 
 def test_bad_evaluation_seeds_fail_before_anything_runs(tmp_path, monkeypatch, capsys):
-    import tfdp_jax.sim.demos
+    import tfdp_jax.data.collect
 
     def no_collection(*_, **__):
         raise AssertionError("collected demonstrations despite unusable --eval-seeds")
 
-    monkeypatch.setattr(tfdp_jax.sim.demos, "collect_demos", no_collection)
+    monkeypatch.setattr(tfdp_jax.data.collect, "collect_demos", no_collection)
     args = train.parse_args(["--task", "keyboard", "--preset", "smoke", "--eval-seeds", "0-x",
                              "--data-root", str(tmp_path / "data"), "--out", str(tmp_path / "run")])
     assert train.run(args) == (2, None)

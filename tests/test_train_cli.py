@@ -39,12 +39,12 @@ def test_steps_replace_a_presets_epochs_and_cannot_be_given_with_them():
     (["--eval-epochs", "50", "--eval-seeds", "none"], "--eval-epochs needs an evaluation"),
 ])
 def test_a_bad_learning_curve_fails_before_anything_runs(flags, message, capsys, monkeypatch):
-    import tfdp_jax.sim.demos
+    import tfdp_jax.data.collect
 
     def no_collection(*_, **__):
         raise AssertionError("collection started despite a bad --eval-epochs")
 
-    monkeypatch.setattr(tfdp_jax.sim.demos, "collect_demos", no_collection)
+    monkeypatch.setattr(tfdp_jax.data.collect, "collect_demos", no_collection)
     code, results = train.run(train.parse_args(["--task", "keyboard", "--preset", "smoke", *flags]))
     assert (code, results) == (2, None)
     assert message in capsys.readouterr().err
@@ -62,7 +62,7 @@ def test_a_cached_dataset_serves_only_the_same_task_configuration():
 
 
 def test_recollecting_into_a_folder_removes_the_older_collections_extra_episodes(tmp_path):
-    from tfdp_jax.sim.demos import remove_stale_episodes
+    from tfdp_jax.data.collect import remove_stale_episodes
 
     for name in ("episode_000.npz", "episode_001.npz", "episode_002.npz", "meta.json", "notes.txt"):
         (tmp_path / name).write_text("x")

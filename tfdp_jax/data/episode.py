@@ -11,9 +11,9 @@ A dataset is a folder of ``episode_NNN.npz`` files plus ``meta.json``. Each epis
 Everything is checked when it is read and when it is written (a readable archive, shapes, dtypes,
 finiteness, a rigid ``camera_T_cw`` with some ``ee_pos`` in front of the camera, an
 upper-triangular ``camera_K`` with positive focal lengths); an error names the file, the field and
-what was expected. Nothing downstream checks again. ``save_episode`` is the one writer (simulated
-collection, the importers of users' datasets, the synthetic test data): it validates, then writes
-atomically.
+what was expected. Nothing downstream checks again. ``save_episode`` and ``save_meta`` are the one
+writer of each file (simulated collection, the importers of users' datasets, the synthetic test
+data): they validate, then write atomically.
 """
 
 from __future__ import annotations
@@ -158,6 +158,27 @@ def read_meta(directory: str) -> dict:
     if not isinstance(meta, dict):
         raise EpisodeFormatError(f"{path}: must hold a JSON object, got {type(meta).__name__}")
     return meta
+
+
+def save_meta(directory: str, meta: dict) -> None:
+    """Writes ``meta`` as the dataset's ``<directory>/meta.json`` atomically (a temporary file,
+    then ``os.replace``), after checking what a reader relies on: a JSON object whose
+    ``control_hz``, where given, is a positive number and whose ``action_layout``, where given, is
+    a list of names."""
+    path = os.path.join(directory, "meta.json")
+    if not isinstance(meta, dict):
+        raise EpisodeFormatError(f"{path}: must hold a JSON object, got {type(meta).__name__}")
+    hz = meta.get("control_hz")
+    if hz is not None and not (isinstance(hz, (int, float)) and not isinstance(hz, bool) and hz > 0):
+        raise EpisodeFormatError(f"{path}: field 'control_hz' must be a positive number, got {hz!r}")
+    layout = meta.get("action_layout")
+    if layout is not None and not (isinstance(layout, list) and all(isinstance(n, str) for n in layout)):
+        raise EpisodeFormatError(f"{path}: field 'action_layout' must be a list of names, got {layout!r}")
+    text = json.dumps(meta, indent=2)  # a value JSON cannot hold fails here, before any file
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
 
 
 def save_episode(path: str, episode: dict, compressed: bool = True) -> None:

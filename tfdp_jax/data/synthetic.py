@@ -9,12 +9,11 @@ closes half-way. It exercises every field and shape of the format, not any task.
 
 from __future__ import annotations
 
-import json
 import os
 
 import numpy as np
 
-from tfdp_jax.data.episode import save_episode
+from tfdp_jax.data.episode import save_episode, save_meta
 
 
 def synthetic_camera(image_size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -70,6 +69,5 @@ def write_synthetic_dataset(directory: str, episode_lengths=(12, 9), image_size:
     meta = {"task": "synthetic", "control_hz": 10, "image_size": [image_size, image_size],
             "action_layout": ["x", "y", "z", "grip"], "seed": seed,
             "attempted": len(episode_lengths), "succeeded": len(episode_lengths)}
-    with open(os.path.join(directory, "meta.json"), "w") as f:
-        json.dump(meta, f, indent=2)
+    save_meta(directory, meta)
     return directory

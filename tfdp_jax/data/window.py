@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from tfdp_jax.data.dataset import Dataset
-from tfdp_jax.models.augment import random_crop
+from tfdp_jax.data.augment import random_crop
 
 
 def window_indices(dataset: Dataset, t: jax.Array, n_obs_steps: int, horizon: int):

@@ -1,6 +1,5 @@
-"""Flax networks of the policy: ResNet-18-GN image encoder, poolings, crops, and the FiLM 1-D UNet."""
+"""Flax networks of the policy: ResNet-18-GN image encoder, poolings, and the FiLM 1-D UNet."""
 
-from tfdp_jax.models.augment import CROP_FRACTION, center_crop, crop, crop_shape, random_crop, random_crop_offsets
 from tfdp_jax.models.embedding import CONTINUOUS_TIME_SCALE, StepEncoder, diffusion_time, sinusoidal_embedding
 from tfdp_jax.models.encoder import ImageEncoder
 from tfdp_jax.models.mlp import MLP
@@ -12,7 +11,6 @@ __all__ = [
     "BasicBlock",
     "CHANNELS_PER_GROUP",
     "CONTINUOUS_TIME_SCALE",
-    "CROP_FRACTION",
     "ConditionalResidualBlock1D",
     "ConditionalUnet1D",
     "Conv1dBlock",
@@ -21,13 +19,8 @@ __all__ = [
     "ResNet18",
     "SpatialSoftmax",
     "StepEncoder",
-    "center_crop",
-    "crop",
-    "crop_shape",
     "diffusion_time",
     "global_average_pool",
-    "random_crop",
-    "random_crop_offsets",
     "sinusoidal_embedding",
     "spatial_softmax",
 ]

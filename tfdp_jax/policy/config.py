@@ -25,7 +25,7 @@ import jax.numpy as jnp
 
 from tfdp_jax.data.render import TraceRendering
 from tfdp_jax.diffusion import KINDS
-from tfdp_jax.models import crop_shape
+from tfdp_jax.data import crop_shape
 
 VARIANT_STREAMS = {
     "dp": ("global", "side", "wrist"),

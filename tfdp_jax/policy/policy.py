@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from tfdp_jax.diffusion import make_sampler
-from tfdp_jax.models import center_crop
+from tfdp_jax.data import center_crop
 from tfdp_jax.policy.config import PolicyConfig
 from tfdp_jax.policy.network import PolicyNetwork
 from tfdp_jax.policy.normalizer import Normalizer

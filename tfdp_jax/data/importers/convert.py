@@ -20,13 +20,12 @@ source, the keys, the grip range, the calibration and the control rate.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from tfdp_jax.data.episode import episode_paths, save_episode
+from tfdp_jax.data.episode import episode_paths, save_episode, save_meta
 from tfdp_jax.data.importers.calibration import Calibration, rescale_intrinsics
 from tfdp_jax.data.importers.keys import Columns, gather
 from tfdp_jax.data.importers.source import SourceEpisode, SourceFormatError
@@ -161,8 +160,5 @@ def import_episodes(episodes: Sequence[SourceEpisode], out_dir: str, fields: Fie
         episodes=len(lengths),
         frames=lengths,
     )
-    tmp = os.path.join(out_dir, "meta.json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(meta, f, indent=2)
-    os.replace(tmp, os.path.join(out_dir, "meta.json"))
+    save_meta(out_dir, meta)
     return meta
