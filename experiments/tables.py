@@ -136,7 +136,7 @@ def table_q4(results: Mapping[str, dict], tasks: Sequence[str]) -> str:
     """Q4: the generative cores with and without the trace-focused module, and the failures."""
     tasks = [t for t in Q4_TASKS if t in tasks]
     label = {"dp": "w/o TF (DP)", "tfdp": "w/ TF (TF-DP)"}
-    lines = [f"### Q4: generative cores in the clean scene (DDIM-10, flow matching 10 steps; "
+    lines = ["### Q4: generative cores in the clean scene (DDIM-10, flow matching 10 steps; "
              "paper: Task 3, drawers, 12 trials each)", "",
              "| task | policy | " + " | ".join(f"{CORES[k]} | paper" for k in KINDS) + " |",
              "|---|---|" + "---:|---:|" * len(KINDS)]
