@@ -297,11 +297,9 @@ def task_dataset(task: str, data_root: str, seed: int, image_size: int, episodes
     from tfdp_jax.sim.demos import config_record
 
     data_dir = os.path.join(data_root, f"{task}_{image_size}px_seed{seed}")
-    meta_path = os.path.join(data_dir, "meta.json")
-    if os.path.exists(meta_path):
-        with open(meta_path) as f:
-            reason = cache_mismatch(json.load(f), episodes,
-                                    config_record(TASKS[task].config_class(image_size=image_size)))
+    if os.path.exists(os.path.join(data_dir, "meta.json")):
+        reason = cache_mismatch(read_meta(data_dir), episodes,
+                                config_record(TASKS[task].config_class(image_size=image_size)))
         if reason is None:
             print(f"using the cached demonstrations in {data_dir}", file=sys.stderr)
             return data_dir

@@ -145,13 +145,20 @@ def test_meta_is_written_whole_or_not_at_all(tmp_path):
                          (dict(meta, control_hz=0), "field 'control_hz' must be a positive number, got 0"),
                          (dict(meta, control_hz="10"), "field 'control_hz' must be a positive number"),
                          (dict(meta, action_layout="xyz"), "field 'action_layout' must be a list of names"),
-                         (dict(meta, seed=np.int64(3)), "not JSON serializable")]:
-        with pytest.raises((EpisodeFormatError, TypeError), match=message) as error:
+                         (dict(meta, seed=np.int64(3)), "int64 is not JSON serializable")]:
+        with pytest.raises(EpisodeFormatError, match=message) as error:
             save_meta(str(tmp_path), bad)
-        if error.type is EpisodeFormatError:
-            assert str(error.value).startswith(path)
+        assert str(error.value).startswith(path)
         # the earlier meta.json is untouched and nothing else appeared
         assert read_meta(str(tmp_path)) == meta and sorted(p.name for p in tmp_path.iterdir()) == ["meta.json"]
+
+
+def test_a_meta_file_written_by_hand_is_read_with_the_same_checks(tmp_path):
+    (tmp_path / "meta.json").write_text(json.dumps({"control_hz": -5}))
+    with pytest.raises(EpisodeFormatError, match=r"meta.json: field 'control_hz' must be a positive number, got -5"):
+        read_meta(str(tmp_path))
+    (tmp_path / "meta.json").write_text(json.dumps({"control_hz": None, "action_layout": ["x"]}))
+    assert read_meta(str(tmp_path))["control_hz"] is None  # unknown rates (some imports) stay allowed
 
 
 def test_sampled_windows_are_padded_dataset_windows_with_random_crops(dataset):

@@ -155,17 +155,13 @@ def read_meta(directory: str) -> dict:
             meta = json.load(f)
         except json.JSONDecodeError as e:
             raise EpisodeFormatError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(meta, dict):
-        raise EpisodeFormatError(f"{path}: must hold a JSON object, got {type(meta).__name__}")
+    _check_meta(path, meta)
     return meta
 
 
-def save_meta(directory: str, meta: dict) -> None:
-    """Writes ``meta`` as the dataset's ``<directory>/meta.json`` atomically (a temporary file,
-    then ``os.replace``), after checking what a reader relies on: a JSON object whose
-    ``control_hz``, where given, is a positive number and whose ``action_layout``, where given, is
-    a list of names."""
-    path = os.path.join(directory, "meta.json")
+def _check_meta(path: str, meta) -> None:
+    """What a reader of ``meta.json`` relies on: a JSON object whose ``control_hz``, where given,
+    is a positive number and whose ``action_layout``, where given, is a list of names."""
     if not isinstance(meta, dict):
         raise EpisodeFormatError(f"{path}: must hold a JSON object, got {type(meta).__name__}")
     hz = meta.get("control_hz")
@@ -174,7 +170,18 @@ def save_meta(directory: str, meta: dict) -> None:
     layout = meta.get("action_layout")
     if layout is not None and not (isinstance(layout, list) and all(isinstance(n, str) for n in layout)):
         raise EpisodeFormatError(f"{path}: field 'action_layout' must be a list of names, got {layout!r}")
-    text = json.dumps(meta, indent=2)  # a value JSON cannot hold fails here, before any file
+
+
+def save_meta(directory: str, meta: dict) -> None:
+    """Writes ``meta`` as the dataset's ``<directory>/meta.json`` atomically (a temporary file,
+    then ``os.replace``), after the checks ``read_meta`` makes; a value JSON cannot hold fails
+    before any file is touched."""
+    path = os.path.join(directory, "meta.json")
+    _check_meta(path, meta)
+    try:
+        text = json.dumps(meta, indent=2)
+    except TypeError as e:
+        raise EpisodeFormatError(f"{path}: {e}") from None
     tmp = f"{path}.tmp"
     with open(tmp, "w") as f:
         f.write(text)
