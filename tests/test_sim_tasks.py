@@ -2,9 +2,10 @@
 ``step`` under ``jit`` and ``vmap``, finite states, the scripted expert's success, and the MA²
 window (an observation window that recurs with a different future in every demonstration).
 
-A task added to ``tfdp_jax.sim.TASKS`` is tested here by itself. One compiled single-env rollout
-(32x32 images) per task is shared by the tests; on CPU, looping it over seeds is faster than
-vmapping MJX. A short vmapped run checks batching against it.
+A task added to ``tfdp_jax.sim.TASKS`` is tested here by itself. The expert's episodes come from
+collection's own compiled program (``demos.expert_episodes``, one seed per call as on the CPU), so
+the persistent compilation cache shares it with the collections of other tests; a short vmapped
+run checks batching against them.
 """
 
 import dataclasses
@@ -23,32 +24,18 @@ IMAGE = 32
 
 @pytest.fixture(scope="module", params=sorted(TASKS))
 def task(request):
-    """(name, spec, env, reset_and_plan, the single rollouts of the expert on SEEDS seeds)."""
+    """(name, spec, env, the expert's (outcome, trajectory, plan) on SEEDS seeds)."""
     name = request.param
     env = make_env(name, image_size=IMAGE)
-
-    def reset_and_plan(rng):
-        k_reset, k_plan = jax.random.split(rng)
-        state = env.reset(k_reset)
-        plan = env.expert_plan(state, k_plan)
-        return state, plan, demos.plan_actions(plan, env.max_steps)
-
-    reset_and_plan = jax.jit(reset_and_plan)
-    def rollout(state, actions):
-        final, traj = demos.rollout(env, state, actions, render=True)
-        return demos.outcome(final), traj
-
-    rollout = jax.jit(rollout)
     runs = []
     for key in jax.random.split(jax.random.PRNGKey(0), SEEDS):
-        state, plan, actions = reset_and_plan(key)
-        final, traj = rollout(state, actions)
-        runs.append((jax.device_get(final), jax.device_get(traj), jax.device_get(plan)))
-    return name, TASKS[name], env, reset_and_plan, runs
+        final, traj, plan, _ = jax.device_get(demos.expert_episodes(env, key[None]))
+        runs.append(jax.tree.map(lambda x: x[0], (final, traj, plan)))
+    return name, TASKS[name], env, runs
 
 
 def test_the_registry_describes_the_task(task):
-    name, spec, env, _, _ = task
+    name, spec, env, _ = task
     assert isinstance(env, spec.env_class) and isinstance(env, Env)
     assert isinstance(env.config, spec.config_class) and env.config.image_size == IMAGE
     assert env.event_names == spec.event_names and len(set(spec.event_names)) == len(spec.event_names)
@@ -62,7 +49,7 @@ def test_the_registry_describes_the_task(task):
 
 
 def test_the_expert_succeeds_and_the_states_stay_finite(task):
-    _, _, env, _, runs = task
+    _, _, env, runs = task
     finals = [final for final, _, _ in runs]
     successes = [bool(f["success"]) for f in finals]
     assert np.mean(successes) >= 7 / 8, [f["events"][: f["event_count"]] for f in finals]
@@ -77,15 +64,22 @@ def test_the_expert_succeeds_and_the_states_stay_finite(task):
 
 
 def test_vmapped_envs_equal_single_env_runs(task):
-    _, _, env, reset_and_plan, runs = task
+    """BATCH envs reset from the single runs' keys and driven by their actions, vmapped in one
+    program, equal the single runs step for step. The expert's plan is traced under vmap (its
+    values are the single runs')."""
+    _, _, env, runs = task
     keys = jax.random.split(jax.random.PRNGKey(0), SEEDS)[:BATCH]
-    states, _, actions = jax.vmap(reset_and_plan)(keys)
-    run = jax.jit(jax.vmap(lambda s, a: demos.rollout(env, s, a, render=False)[1]))
-    traj = jax.device_get(run(states, actions[:, :BATCH_STEPS]))
+    actions = np.stack([traj["action"][:BATCH_STEPS] for _, traj, _ in runs[:BATCH]])
+    run = jax.jit(jax.vmap(lambda key, a: demos.rollout(
+        env, env.reset(demos.episode_reset_key(key)), a, render=False)[1]))
+    traj = jax.device_get(run(keys, actions))
     for i, (_, single, _) in enumerate(runs[:BATCH]):
         np.testing.assert_allclose(traj["ee_pos"][i], single["ee_pos"][:BATCH_STEPS], atol=1e-4)
         np.testing.assert_array_equal(traj["stage"][i], single["stage"][:BATCH_STEPS])
         np.testing.assert_array_equal(traj["event_count"][i], single["event_count"][:BATCH_STEPS])
+    plans = jax.eval_shape(jax.vmap(lambda key: env.expert_plan(
+        env.reset(demos.episode_reset_key(key)), jax.random.split(key)[1])), keys)
+    assert all(leaf.shape[0] == BATCH for leaf in jax.tree.leaves(plans))
 
 
 def _windows_coincide(ee, images, t1, t2, steps=3):
@@ -98,7 +92,7 @@ def _windows_coincide(ee, images, t1, t2, steps=3):
 def test_every_demo_repeats_an_observation_window_with_a_different_future(task):
     """MA²: steps t1 < t2 (at least a horizon apart) whose observation windows coincide while
     the TCP positions one horizon later are more than 10 cm apart."""
-    _, spec, env, _, runs = task
+    _, spec, env, runs = task
     horizon = int(round(spec.ambiguity_horizon_s / env.control_dt))
     checked = 0
     for final, traj, plan in runs:

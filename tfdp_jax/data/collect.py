@@ -22,7 +22,7 @@ import numpy as np
 
 from tfdp_jax.data.episode import EPISODE_NAME, save_episode, save_meta
 from tfdp_jax.sim import make_env
-from tfdp_jax.sim.demos import config_record, default_batch_size, episode_reset_key, expert_episode
+from tfdp_jax.sim.demos import config_record, default_batch_size, episode_reset_key, expert_episodes
 
 
 def collect_demos(
@@ -58,14 +58,13 @@ def collect_demos(
     env = make_env(task, image_size=image_size, **env_options)
     max_attempts = max_attempts or 2 * episodes + batch_size
     os.makedirs(out_dir, exist_ok=True)
-    run_batch = jax.jit(jax.vmap(lambda rng: expert_episode(env, rng, render=True)))
     root = jax.random.PRNGKey(seed)
     attempted = succeeded = batch = 0
     reset_keys = []
     start = time.time()
     while succeeded < episodes and attempted < max_attempts:
         keys = jax.random.split(jax.random.fold_in(root, batch), batch_size)
-        final, traj, plan, camera = jax.device_get(run_batch(keys))
+        final, traj, plan, camera = jax.device_get(expert_episodes(env, keys))
         for i in range(batch_size):
             if succeeded >= episodes:
                 break

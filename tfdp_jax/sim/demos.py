@@ -8,6 +8,7 @@ it succeeded (``tfdp_jax.data.collect.collect_demos`` writes the kept ones as a 
 """
 
 import dataclasses
+import functools
 import json
 
 import jax
@@ -76,6 +77,20 @@ def expert_episode(env: Env, rng: jax.Array, render: bool = True):
     plan = env.expert_plan(state, k_plan)
     final, trajectory = rollout(env, state, plan_actions(plan, env.max_steps), render)
     return outcome(final), trajectory, plan, env.camera(state, "global")
+
+
+@functools.partial(jax.jit, static_argnums=(0, 2))
+def expert_episodes(env: Env, keys: jax.Array, render: bool = True):
+    """``expert_episode`` of each key of ``keys`` (B, 2), vmapped in one compiled call; every
+    output has a leading axis B. A batch of one runs the single env (XLA:CPU runs MJX's batched
+    kernels slower than a single env's, even for one env; see ``default_batch_size``).
+
+    One program per (env, B, render) that collection and tests share: equal task configurations
+    give identical XLA programs, so the persistent compilation cache compiles it once per machine.
+    """
+    if keys.shape[0] == 1:
+        return jax.tree.map(lambda x: x[None], expert_episode(env, keys[0], render))
+    return jax.vmap(lambda rng: expert_episode(env, rng, render))(keys)
 
 
 def default_batch_size() -> int:
