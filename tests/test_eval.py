@@ -27,8 +27,9 @@ from tfdp_jax.sim import expert as expert_lib
 from tfdp_jax.trace import Camera
 
 SHORT_STEPS = 8  # two re-plans of the smoke policy's 4-action chunks
-ONE_SUBSTEP = 0.02  # a control step of one 20 ms physics step: what the loop does with the env is
-# the same, and XLA compiles one ``mjx.step`` where the default 0.1 s unrolls five
+# A control step of one 20 ms physics step: the loop does the same with the env, and XLA compiles
+# one ``mjx.step`` where the default 0.1 s control step unrolls five.
+ONE_SUBSTEP = 0.02
 LOW, HIGH = np.array([0.35, -0.15, 0.05, 0.0], np.float32), np.array([0.65, 0.15, 0.3, 1.0], np.float32)
 
 
