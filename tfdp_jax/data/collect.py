@@ -65,6 +65,7 @@ def collect_demos(
     while succeeded < episodes and attempted < max_attempts:
         keys = jax.random.split(jax.random.fold_in(root, batch), batch_size)
         final, traj, plan, camera = jax.device_get(expert_episodes(env, keys))
+        batch_reset_keys = np.asarray(jax.vmap(episode_reset_key)(keys))
         for i in range(batch_size):
             if succeeded >= episodes:
                 break
@@ -81,7 +82,7 @@ def collect_demos(
             )
             save_episode(os.path.join(out_dir, f"episode_{succeeded:03d}.npz"), arrays,
                          compressed=False)
-            reset_keys.append(np.asarray(episode_reset_key(keys[i])).tolist())
+            reset_keys.append(batch_reset_keys[i].tolist())
             succeeded += 1
         batch += 1
         if progress is not None:
