@@ -1,8 +1,9 @@
 """The keyboard task: expert success on 40 seeds, its rules and cameras.
 
-Batching and the two-hover ambiguity are checked for every task in ``test_sim_tasks``. One
-compiled single-env rollout (with 32x32 images, any action sequence) is shared by most tests; on
-CPU, looping it over seeds is faster than vmapping MJX.
+Batching and the two-hover ambiguity are checked for every task in ``test_sim_tasks``. The 40
+expert episodes run collection's program (shared with ``test_sim_tasks`` through the persistent
+compilation cache); one compiled single-env rollout (32x32 images, any action sequence) serves
+the tests of the rules.
 """
 
 import jax
@@ -35,47 +36,28 @@ def single_rollout(env):
 
 
 @pytest.fixture(scope="module")
-def reset_and_plan(env):
-    def fn(rng):
-        k_reset, k_plan = jax.random.split(rng)
-        state = env.reset(k_reset)
-        plan = env.expert_plan(state, k_plan)
-        return state, plan, demos.plan_actions(plan, env.max_steps)
-
-    return jax.jit(fn)
-
-
-@pytest.fixture(scope="module")
-def single_runs(env, keys, single_rollout, reset_and_plan):
-    runs = []
-    for k in keys:
-        state, plan, actions = reset_and_plan(k)
-        final, traj = single_rollout(state, actions)
-        runs.append((jax.device_get(final), jax.device_get(traj), jax.device_get(plan)))
-    return runs
-
-
-@pytest.fixture(scope="module")
-def batch(single_runs):
-    """The single runs stacked along a leading episode axis."""
-    return jax.tree.map(lambda *xs: np.stack(xs), *[(f, t) for f, t, _ in single_runs])
+def batch(env, keys):
+    """The expert's episodes of the 40 seeds, stacked along a leading episode axis: collection's own
+    program (``demos.expert_episodes``), one seed per call as on the CPU."""
+    runs = [jax.device_get(demos.expert_episodes(env, k[None]))[:2] for k in keys]
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *runs)
 
 
 def test_expert_succeeds_on_at_least_95_percent_of_40_seeds(batch):
     final, _ = batch
-    assert np.mean(final.success) >= 0.95, final.events[~final.success]
+    assert np.mean(final["success"]) >= 0.95, final["events"][~final["success"]]
 
 
 def test_successful_episodes_pressed_exactly_space_delete_space(env, batch):
     final, traj = batch
-    ok = final.success
-    np.testing.assert_array_equal(final.event_count[ok], 3)
-    np.testing.assert_array_equal(final.events[ok, :3], np.tile([0, 1, 0], (ok.sum(), 1)))
-    assert np.all(final.stage[ok] == 3)
+    ok = final["success"]
+    np.testing.assert_array_equal(final["event_count"][ok], 3)
+    np.testing.assert_array_equal(final["events"][ok, :3], np.tile([0, 1, 0], (ok.sum(), 1)))
+    assert np.all(final["stage"][ok] == 3)
     # ended within 3 cm of home, with physics and actions clean
     end = traj["ee_pos"][:, -1]
     assert np.all(np.linalg.norm(end[ok] - env.home_tcp, axis=1) < 0.03)
-    assert np.all(final.metrics["physics_nan"] == 0) and np.all(final.metrics["action_nan"] == 0)
+    assert np.all(final["metrics"]["physics_nan"] == 0) and np.all(final["metrics"]["action_nan"] == 0)
 
 
 def test_keyboard_pose_is_randomised_within_bounds(env, keys):
@@ -86,7 +68,7 @@ def test_keyboard_pose_is_randomised_within_bounds(env, keys):
     assert np.all(np.abs(yaw) <= np.deg2rad(5) + 1e-6) and np.std(yaw) > 0.01
 
 
-def test_projected_tcp_lands_on_a_gripper_pixel(env, reset_and_plan):
+def test_projected_tcp_lands_on_a_gripper_pixel(env):
     state = jax.jit(env.reset)(jax.random.PRNGKey(3))
     # the hand and fingers, and the wrist link that covers them seen from straight above
     names = fr3.GRIPPER_GEOMS + ("link7_housing", "link7_shell")
