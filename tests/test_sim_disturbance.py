@@ -331,11 +331,12 @@ def test_the_expert_succeeds_in_a_disturbed_scene_with_distractors_on_the_keys()
         drawn["geom_rgba"] = drawn["geom_rgba"].at[:2, 3].set(1.0)
         state = state.replace(info=dict(state.info, disturbance=drawn))
         plan = env.expert_plan(state, k_plan)
-        return demos.rollout(env, state, demos.plan_actions(plan, env.max_steps), render=False)
+        final, _ = demos.rollout(env, state, demos.plan_actions(plan, env.max_steps), render=False)
+        return demos.outcome(final)
 
-    final, _ = jax.device_get(episode(k_reset, k_plan))
-    assert bool(final.success), final.events[: final.event_count]
-    assert int(final.metrics["physics_nan"]) == 0
+    final = jax.device_get(episode(k_reset, k_plan))
+    assert bool(final["success"]), final["events"][: final["event_count"]]
+    assert int(final["metrics"]["physics_nan"]) == 0
 
 
 def test_evaluate_takes_the_level_and_records_it():
