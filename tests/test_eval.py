@@ -45,10 +45,30 @@ def runner():
     return Runner(policy, policy.init(jax.random.PRNGKey(0)))
 
 
+BLOWN_SEED = 17  # the seed whose scene explodes in ``exploding_env``
+
+
 @pytest.fixture(scope="module")
-def pair(short_env, runner):
-    """The smoke policy's rollouts of seeds (3, 11) in one compiled call, vmapped in lockstep."""
-    evaluation = compile_evaluation(short_env, runner, 2, over_seeds="vmap")
+def exploding_env(short_env):
+    """``short_env`` whose reset for BLOWN_SEED's key starts every joint velocity at 1e30 (a model
+    or scene that explodes); every other seed's reset is ``short_env``'s."""
+    blown_key = episode_keys(jnp.array([BLOWN_SEED], jnp.int32), 0)[0][0]
+    exploding = copy.copy(short_env)
+
+    def reset(rng):
+        state = short_env.reset(rng)
+        qvel = jnp.where(jnp.all(rng == blown_key), 1e30, state.data.qvel)
+        return state.replace(data=state.data.replace(qvel=qvel))
+
+    exploding.reset = reset
+    return exploding
+
+
+@pytest.fixture(scope="module")
+def pair(exploding_env, runner):
+    """The smoke policy's rollouts of seeds (3, 11) in one compiled call, vmapped in lockstep; the
+    same compiled call serves the blown-up seed's test."""
+    evaluation = compile_evaluation(exploding_env, runner, 2, over_seeds="vmap")
     return evaluation, evaluation(runner, [3, 11], sampler_rng_seed=5)
 
 
@@ -112,20 +132,11 @@ def test_vmapped_seeds_equal_the_same_episodes_run_one_after_the_other(short_env
 
 
 def test_a_physics_blow_up_fails_its_own_episode_with_its_reason_and_no_other(short_env, runner, pair):
-    """Seed 11 starts with every joint velocity at 1e30 (a model or scene that explodes): its
-    episode must end at its first step as 'unstable physics', while seed 3, vmapped beside it,
-    runs exactly as it does beside a healthy seed 11 (the ``pair`` fixture)."""
-    _, healthy = pair
-    blown_key = episode_keys(jnp.array([11], jnp.int32), 0)[0][0]
-    exploding = copy.copy(short_env)
-
-    def reset(rng):
-        state = short_env.reset(rng)
-        qvel = jnp.where(jnp.all(rng == blown_key), 1e30, state.data.qvel)
-        return state.replace(data=state.data.replace(qvel=qvel))
-
-    exploding.reset = reset
-    rollouts = compile_evaluation(exploding, runner, 2, over_seeds="vmap")(runner, [3, 11], sampler_rng_seed=5)
+    """BLOWN_SEED's scene explodes at reset: its episode must end at its first step as 'unstable
+    physics', while seed 3, vmapped beside it, runs exactly as it does beside a healthy seed 11
+    (the ``pair`` fixture, the same compiled call)."""
+    evaluation, healthy = pair
+    rollouts = evaluation(runner, [3, BLOWN_SEED], sampler_rng_seed=5)
     results = summary(rollouts, short_env, task="keyboard", variant="tfdp", sampler="ddpm")
     assert results["episodes"][1]["failure"] == {"reason": "unstable physics", "stage": 0}
     assert results["episodes"][1]["steps"] == 1 and results["failures"]["unstable physics"] == 1
@@ -272,7 +283,6 @@ def test_the_cli_evaluates_a_checkpoint_and_writes_consistent_results(tmp_path, 
     write_run_files(run, runner.policy, config)
     save_state(checkpoint_manager(run, config), create_train_state(runner.policy, config))
     out = tmp_path / "eval"
-    # one seed: the same program as the single-seed test's (a persistent-cache hit)
     assert main(["--checkpoint", run, "--eval-seeds", "3-3", "--max-steps", str(SHORT_STEPS),
                  "--out", str(out)]) == 0
     printed = capsys.readouterr().out.splitlines()
