@@ -4,8 +4,9 @@ window (an observation window that recurs with a different future in every demon
 
 A task added to ``tfdp_jax.sim.TASKS`` is tested here by itself. The expert's episodes come from
 collection's own compiled program (``demos.expert_episodes``, one seed per call as on the CPU), so
-the persistent compilation cache shares it with the collections of other tests; a short vmapped
-run checks batching against them.
+the persistent compilation cache shares it with the collections of other tests; vmapped resets
+and plans are checked against them, and the vmapped rollout is traced (not compiled: compiling
+MJX's step under vmap takes about two minutes per task on the 2-core CI machine).
 """
 
 import dataclasses
@@ -63,23 +64,29 @@ def test_the_expert_succeeds_and_the_states_stay_finite(task):
             assert int(final["stage"]) == int(final["event_count"]) > 0
 
 
-def test_vmapped_envs_equal_single_env_runs(task):
-    """BATCH envs reset from the single runs' keys and driven by their actions, vmapped in one
-    program, equal the single runs step for step. The expert's plan is traced under vmap (its
-    values are the single runs')."""
+def test_vmapped_resets_and_plans_equal_single_env_runs_and_the_rollout_batches(task):
+    """BATCH envs reset and planned from the single runs' keys, vmapped in one program, start
+    where the single runs start and follow the same plans; the whole rollout traces under vmap
+    with a leading batch axis on every output. (Stepping under vmap is compared number for
+    number with single episodes by ``test_eval``'s vmapped-against-sequential evaluation.)"""
     _, _, env, runs = task
     keys = jax.random.split(jax.random.PRNGKey(0), SEEDS)[:BATCH]
-    actions = np.stack([traj["action"][:BATCH_STEPS] for _, traj, _ in runs[:BATCH]])
-    run = jax.jit(jax.vmap(lambda key, a: demos.rollout(
-        env, env.reset(demos.episode_reset_key(key)), a, render=False)[1]))
-    traj = jax.device_get(run(keys, actions))
-    for i, (_, single, _) in enumerate(runs[:BATCH]):
-        np.testing.assert_allclose(traj["ee_pos"][i], single["ee_pos"][:BATCH_STEPS], atol=1e-4)
-        np.testing.assert_array_equal(traj["stage"][i], single["stage"][:BATCH_STEPS])
-        np.testing.assert_array_equal(traj["event_count"][i], single["event_count"][:BATCH_STEPS])
-    plans = jax.eval_shape(jax.vmap(lambda key: env.expert_plan(
-        env.reset(demos.episode_reset_key(key)), jax.random.split(key)[1])), keys)
-    assert all(leaf.shape[0] == BATCH for leaf in jax.tree.leaves(plans))
+
+    def start(rng):
+        state = env.reset(demos.episode_reset_key(rng))
+        plan = env.expert_plan(state, jax.random.split(rng)[1])
+        return env.tcp_pos(state), state.stage, plan, demos.plan_actions(plan, BATCH_STEPS)
+
+    tcp, stage, plans, actions = jax.device_get(jax.jit(jax.vmap(start))(keys))
+    for i, (_, single, plan) in enumerate(runs[:BATCH]):
+        np.testing.assert_allclose(tcp[i], single["ee_pos"][0], atol=1e-5)
+        assert int(stage[i]) == 0
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a[i], b, atol=1e-5), plans, plan)
+        np.testing.assert_allclose(actions[i], single["action"][:BATCH_STEPS], atol=1e-5)
+    traj = jax.eval_shape(jax.vmap(lambda rng, a: demos.rollout(
+        env, env.reset(demos.episode_reset_key(rng)), a)[1]), keys, actions)
+    assert traj["global"].shape == (BATCH, BATCH_STEPS, IMAGE, IMAGE, 3)
+    assert all(leaf.shape[:2] == (BATCH, BATCH_STEPS) for leaf in jax.tree.leaves(traj))
 
 
 def _windows_coincide(ee, images, t1, t2, steps=3):
