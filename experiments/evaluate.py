@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -23,6 +22,7 @@ from typing import Callable, Sequence
 
 from experiments.cli import HelpFormatter, parse_seeds, renamed
 from experiments.progress import ProgressBar
+from tfdp_jax.files import atomic_open, write_json
 from tfdp_jax.diffusion import KINDS
 from tfdp_jax.sim.disturbance import LEVELS as DISTURBANCE_LEVELS
 from tfdp_jax.sim.tasks import TASKS
@@ -111,7 +111,7 @@ class PolicyEvaluator:
         results["files"]["results"] = os.path.join(out_dir, RESULTS)
         results["files"]["paths"] = write_paths(rollouts, os.path.join(out_dir, PATHS))
         try:
-            _write_json(results, results["files"]["results"])
+            write_json(results["files"]["results"], results)
         except OSError as error:  # the numbers still reach the user
             raise OSError(error.errno, f"could not write {results['files']['results']} "
                           f"({error.strerror}); the results were: {summary_line(results)}") from error
@@ -128,7 +128,7 @@ class PolicyEvaluator:
                 results["files"][kind] = draw()
             except ModuleNotFoundError as error:
                 self.report(f"skipped the {kind} ({error.name} is missing: pip install -e '.[viz]')")
-        _write_json(results, results["files"]["results"])
+        write_json(results["files"]["results"], results)
         self.report(f"wrote {out_dir}")
         return results
 
@@ -140,18 +140,10 @@ def write_paths(rollouts, path: str) -> str:
     analysed without the figure's optional dependency."""
     import numpy as np
 
-    with open(f"{path}.tmp", "wb") as f:
+    with atomic_open(path, "wb") as f:
         np.savez_compressed(f, seeds=np.asarray(rollouts.seeds), success=np.asarray(rollouts.success),
                             steps=np.asarray(rollouts.steps), tcp_path=np.asarray(rollouts.tcp_path))
-    os.replace(f"{path}.tmp", path)
     return path
-
-
-def _write_json(data: dict, path: str) -> None:
-    """Writes ``data`` atomically: a temporary file, then ``os.replace``."""
-    with open(f"{path}.tmp", "w") as f:
-        json.dump(data, f, indent=2)
-    os.replace(f"{path}.tmp", path)
 
 
 def demo_reset_keys(data_dir: str, episodes: Sequence[int]):

@@ -14,7 +14,6 @@ to compare task designs by their margins.
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 
@@ -24,6 +23,7 @@ import numpy as np
 
 from experiments.cli import parse_seeds, renamed
 from tfdp_jax.eval import device_description
+from tfdp_jax.files import write_json
 from tfdp_jax.presets import override
 from tfdp_jax.sim import TASKS, make_env
 from tfdp_jax.sim.demos import episode_reset_key, plan_actions, rollout
@@ -90,9 +90,8 @@ def main(argv=None) -> int:
         print(f"{args.axis} {offset * 1000:+6.1f} mm: success {success.mean():5.0%}  mean stage "
               f"{stage.mean():.2f}  ({time.time() - start:.0f} s)", flush=True)
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(dict(task=args.task, device=device_description(), axis=args.axis,
-                           seeds=args.eval_seeds, overrides=args.overrides, rows=rows), f, indent=2)
+        write_json(args.out, dict(task=args.task, device=device_description(), axis=args.axis,
+                                  seeds=args.eval_seeds, overrides=args.overrides, rows=rows))
     return 0
 
 

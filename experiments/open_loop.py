@@ -18,7 +18,6 @@ Prints the table and writes everything (per stage and per window) to ``--json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -30,6 +29,7 @@ from experiments.cli import HelpFormatter, parse_seeds
 from experiments.evaluate import with_sampler
 from experiments.progress import ProgressBar
 from tfdp_jax.diffusion import KINDS
+from tfdp_jax.files import write_json
 
 HOLD, POLICY, NN, NN_TIME = "hold", "policy", "nn", "nn+time"
 METHODS = (POLICY, HOLD, NN, NN_TIME)
@@ -249,8 +249,7 @@ def main(argv=None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     path = args.json or os.path.join(args.checkpoint, "open_loop.json")
-    with open(path, "w") as f:
-        json.dump(results, f, indent=2)
+    write_json(path, results)
     print(format_table(results))
     print(f"wrote {path}")
     return 0

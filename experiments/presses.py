@@ -27,6 +27,8 @@ import sys
 
 import numpy as np
 
+from tfdp_jax.files import write_json
+
 NEAR = 0.01
 
 
@@ -136,8 +138,7 @@ def main(argv=None) -> int:
             print(describe(episode))
         report[folder] = episodes
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=1)
+        write_json(args.json, report, indent=1)
     return 0
 
 

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 
@@ -43,6 +42,7 @@ from experiments.cli import HelpFormatter, comma_list, parse_seeds, renamed
 from experiments.evaluate import PATHS
 from experiments.figures import plot_outcome_paths, read_paths
 from experiments.tables import METHODS, read_benchmarks, tables_markdown, tables_record
+from tfdp_jax.files import write_json, write_text
 from tfdp_jax.sim.disturbance import LEVELS as DISTURBANCE_LEVELS
 from tfdp_jax.sim.tasks import TASKS
 
@@ -144,12 +144,10 @@ def write_tables(args, tables, tasks, core, seeds) -> str:
     benchmarks = read_benchmarks(args.bench_dir) if "q3" in tables else {}
     markdown = tables_markdown(tables, clean, disturbed, tasks, core, args.disturbance, benchmarks,
                                args.bench_dir)
-    with open(os.path.join(args.out, "tables.md"), "w") as f:
-        f.write(markdown)
+    write_text(os.path.join(args.out, "tables.md"), markdown)
     record = tables_record(tables, clean, disturbed, tasks, core, args.disturbance, benchmarks)
     record.update(preset=args.preset, eval_seeds=list(seeds))
-    with open(os.path.join(args.out, "tables.json"), "w") as f:
-        json.dump(record, f, indent=2)
+    write_json(os.path.join(args.out, "tables.json"), record)
     write_figures(args.out, tasks, core, clean)
     return markdown
 

@@ -37,6 +37,7 @@ from experiments.progress import ProgressBar
 from tfdp_jax.data import load_dataset
 from tfdp_jax.data.episode import read_meta
 from tfdp_jax.diffusion import KINDS
+from tfdp_jax.files import write_json
 from tfdp_jax.policy import VARIANTS
 from tfdp_jax.policy.config import DTYPES
 from tfdp_jax.presets import PRESETS, Preset, override
@@ -363,8 +364,7 @@ class SnapshotEvaluation:
                                  epochs=epochs)
         self.curve.append({"epochs": epochs, "step": step, "success_rate": results["success_rate"],
                            "failures": results["failures"], "results": results["files"]["results"]})
-        with open(os.path.join(out, "curve.json"), "w") as f:
-            json.dump(self.curve, f, indent=2)
+        write_json(os.path.join(out, "curve.json"), self.curve)
         print(f"epoch {epochs:g} (step {step}): {summary_line(results)}", file=sys.stderr, flush=True)
         if final:
             self.final = results

@@ -344,10 +344,10 @@ def test_a_full_disk_at_the_results_still_reports_the_numbers(run_folder, precom
                                                               monkeypatch, capsys):
     import experiments.evaluate
 
-    def disk_full(data, path):
+    def disk_full(path, data):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(experiments.evaluate, "_write_json", disk_full)
+    monkeypatch.setattr(experiments.evaluate, "write_json", disk_full)
     out = tmp_path / "eval"
     assert experiments.evaluate.main(["--checkpoint", run_folder, *precomputed, "--out", str(out)]) == 1
     err = capsys.readouterr().err

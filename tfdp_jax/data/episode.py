@@ -26,6 +26,7 @@ import zlib
 
 import numpy as np
 
+from tfdp_jax.files import atomic_open, write_text
 from tfdp_jax.trace.project import MIN_DEPTH
 
 IMAGE_FIELDS = ("global", "side", "wrist")
@@ -182,10 +183,7 @@ def save_meta(directory: str, meta: dict) -> None:
         text = json.dumps(meta, indent=2)
     except TypeError as e:
         raise EpisodeFormatError(f"{path}: {e}") from None
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    write_text(path, text)
 
 
 def save_episode(path: str, episode: dict, compressed: bool = True) -> None:
@@ -195,6 +193,5 @@ def save_episode(path: str, episode: dict, compressed: bool = True) -> None:
     ``compressed`` trades writing time for disk space (zlib); both read back the same.
     """
     arrays = validate_episode(path, episode)
-    tmp = f"{path}.tmp.npz"
-    (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic_open(path, "wb") as f:
+        (np.savez_compressed if compressed else np.savez)(f, **arrays)

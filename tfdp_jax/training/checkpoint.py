@@ -29,6 +29,7 @@ from collections.abc import Callable
 import jax
 import orbax.checkpoint as ocp
 
+from tfdp_jax.files import write_json
 from tfdp_jax.policy import Normalizer, Policy, PolicyConfig
 from tfdp_jax.training.config import TrainConfig
 from tfdp_jax.training.state import TrainState, create_train_state
@@ -118,9 +119,7 @@ def record_training_data(out_dir: str, data_dir: str, task: str | None = None) -
     """Writes ``training_data.json``: where the run's demonstrations are (an absolute path) and
     their sim task (None for data from elsewhere)."""
     os.makedirs(out_dir, exist_ok=True)
-    with open(os.path.join(out_dir, TRAINING_DATA), "w") as f:
-        json.dump({"data": os.path.abspath(data_dir), "task": task}, f, indent=2)
-        f.write("\n")
+    write_json(os.path.join(out_dir, TRAINING_DATA), {"data": os.path.abspath(data_dir), "task": task})
 
 
 def _training_record(out_dir: str) -> dict:
