@@ -22,8 +22,8 @@ from typing import Callable, Sequence
 
 from experiments.cli import HelpFormatter, parse_seeds, renamed
 from experiments.progress import ProgressBar
-from tfdp_jax.files import atomic_open, write_json
 from tfdp_jax.diffusion import KINDS
+from tfdp_jax.files import atomic_open, write_json
 from tfdp_jax.sim.disturbance import LEVELS as DISTURBANCE_LEVELS
 from tfdp_jax.sim.tasks import TASKS
 
