@@ -1,7 +1,8 @@
 """The package's layers import downwards only (``DESIGN.md``): read from each module's source.
 
-Top to bottom: eval, training, policy, models, diffusion, data, sim, trace. ``trace``,
-``diffusion`` and ``models`` import nothing else of the package; ``sim`` imports only ``trace``.
+Top to bottom: eval, training, policy, models, diffusion, data, sim, trace, and under them all
+``files`` (atomic writes), which imports nothing of the package. ``trace``, ``diffusion`` and
+``models`` import nothing else of the package but ``files``; ``sim`` imports only ``trace``.
 """
 
 import ast
@@ -10,9 +11,9 @@ import pathlib
 import pytest
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "tfdp_jax"
-ORDER = ["eval", "training", "policy", "models", "diffusion", "data", "sim", "trace"]
+ORDER = ["eval", "training", "policy", "models", "diffusion", "data", "sim", "trace", "files"]
 ALLOWED = {layer: set(ORDER[i + 1:]) for i, layer in enumerate(ORDER)}
-ALLOWED.update(trace=set(), diffusion=set(), models=set(), sim={"trace"})
+ALLOWED.update(trace={"files"}, diffusion={"files"}, models={"files"}, sim={"trace", "files"})
 
 
 def _package_imports(path: pathlib.Path) -> set[str]:
@@ -31,7 +32,7 @@ def _package_imports(path: pathlib.Path) -> set[str]:
 
 @pytest.mark.parametrize("layer", ORDER)
 def test_a_layer_imports_only_the_layers_below_it(layer):
-    files = sorted((PACKAGE / layer).rglob("*.py"))
+    files = sorted((PACKAGE / layer).rglob("*.py")) or sorted(PACKAGE.glob(f"{layer}.py"))
     assert files, f"no modules in tfdp_jax/{layer}"
     upward = {str(f.relative_to(PACKAGE)): sorted(_package_imports(f) - ALLOWED[layer] - {layer})
               for f in files}
