@@ -26,7 +26,7 @@ from tfdp_jax.eval import device_description
 from tfdp_jax.files import write_json
 from tfdp_jax.presets import override
 from tfdp_jax.sim import TASKS, make_env
-from tfdp_jax.sim.demos import episode_reset_key, plan_actions, rollout
+from tfdp_jax.sim.demos import expert_start, plan_actions, rollout
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -75,8 +75,8 @@ def main(argv=None) -> int:
 
     @jax.jit
     def episode(rng, offset):
-        state = env.reset(episode_reset_key(rng))
-        actions = plan_actions(env.expert_plan(state, jax.random.split(rng)[1]), env.max_steps)
+        state, plan = expert_start(env, rng)
+        actions = plan_actions(plan, env.max_steps)
         final, _ = rollout(env, state, actions.at[:, axis].add(offset), render=False)
         return final.success, final.stage
 

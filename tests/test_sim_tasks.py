@@ -73,8 +73,7 @@ def test_vmapped_resets_and_plans_equal_single_env_runs_and_the_rollout_batches(
     keys = jax.random.split(jax.random.PRNGKey(0), SEEDS)[:BATCH]
 
     def start(rng):
-        state = env.reset(demos.episode_reset_key(rng))
-        plan = env.expert_plan(state, jax.random.split(rng)[1])
+        state, plan = demos.expert_start(env, rng)
         return env.tcp_pos(state), state.stage, plan, demos.plan_actions(plan, BATCH_STEPS)
 
     tcp, stage, plans, actions = jax.device_get(jax.jit(jax.vmap(start))(keys))

@@ -26,7 +26,7 @@ import zlib
 
 import numpy as np
 
-from tfdp_jax.files import atomic_open, write_text
+from tfdp_jax.files import atomic_open, write_json
 from tfdp_jax.trace.project import MIN_DEPTH
 
 IMAGE_FIELDS = ("global", "side", "wrist")
@@ -180,10 +180,9 @@ def save_meta(directory: str, meta: dict) -> None:
     path = os.path.join(directory, "meta.json")
     _check_meta(path, meta)
     try:
-        text = json.dumps(meta, indent=2)
+        write_json(path, meta)
     except TypeError as e:
         raise EpisodeFormatError(f"{path}: {e}") from None
-    write_text(path, text)
 
 
 def save_episode(path: str, episode: dict, compressed: bool = True) -> None:

@@ -66,15 +66,20 @@ def episode_reset_key(rng: jax.Array) -> jax.Array:
     return jax.random.split(rng)[0]
 
 
+def expert_start(env: Env, rng: jax.Array) -> tuple[State, expert.Plan]:
+    """The reset state of episode ``rng`` (from ``episode_reset_key(rng)``) and the expert's plan
+    for it (from the key's other half)."""
+    state = env.reset(episode_reset_key(rng))
+    return state, env.expert_plan(state, jax.random.split(rng)[1])
+
+
 def expert_episode(env: Env, rng: jax.Array, render: bool = True):
     """One scripted episode of ``env.max_steps`` steps: ``(outcome, trajectory, plan, camera)``.
 
     ``outcome`` is ``outcome(final state)``; ``camera`` is the global camera at reset (it is fixed
     in the world).
     """
-    k_reset, k_plan = episode_reset_key(rng), jax.random.split(rng)[1]
-    state = env.reset(k_reset)
-    plan = env.expert_plan(state, k_plan)
+    state, plan = expert_start(env, rng)
     final, trajectory = rollout(env, state, plan_actions(plan, env.max_steps), render)
     return outcome(final), trajectory, plan, env.camera(state, "global")
 
