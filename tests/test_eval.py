@@ -283,6 +283,7 @@ def test_the_cli_evaluates_a_checkpoint_and_writes_consistent_results(tmp_path, 
     write_run_files(run, runner.policy, config)
     save_state(checkpoint_manager(run, config), create_train_state(runner.policy, config))
     out = tmp_path / "eval"
+    # one seed, SHORT_STEPS steps: test_pipeline's evaluation, one compiled program for both
     assert main(["--checkpoint", run, "--eval-seeds", "3-3", "--max-steps", str(SHORT_STEPS),
                  "--out", str(out)]) == 0
     printed = capsys.readouterr().out.splitlines()
@@ -406,3 +407,31 @@ def test_progress_reports_add_up_to_every_episode_step(over_seeds):
     # every 3 control steps and at the end (7 = 3 + 3 + 1): per call all 3 seeds under vmap, one under scan
     expected = [9, 9, 3] if over_seeds == "vmap" else [3, 3, 1] * 3
     assert sorted(reports) == sorted(expected)
+
+
+@struct.dataclass
+class ConstantRunner:
+    """Acts ``action`` (float32[4], a pytree leaf like a policy's parameters) at every step."""
+
+    action: jax.Array
+
+    def init(self, camera, max_trace_len):
+        return jnp.zeros(())
+
+    def step(self, state, obs, rng):
+        return self.action, state
+
+
+def test_trained_and_restored_parameters_share_one_compiled_evaluation():
+    """Parameters as training leaves them (indexed out of a pmap: a one-device mesh) and as a
+    checkpoint restores them (one device) compile to one program, which runs with either."""
+    action = np.array([0.1, 0.2, 0.3, 1.0], np.float32)
+    pmapped = jax.pmap(lambda a: a)(action[None])[0]
+    restored = jax.device_put(action, jax.local_devices()[0])
+    assert pmapped.sharding != restored.sharding
+    evaluations = [compile_evaluation(CountingEnv(), ConstantRunner(a), 2) for a in (pmapped, restored)]
+    assert evaluations[0].compiled.as_text() == evaluations[1].compiled.as_text()
+    for evaluation in evaluations:
+        for a in (pmapped, restored):
+            rollouts = evaluation(ConstantRunner(a), [0, 1])
+            np.testing.assert_array_equal(rollouts.actions, np.broadcast_to(action, (2, 7, 4)))

@@ -247,14 +247,21 @@ class CompiledEvaluation:
 def compile_evaluation(env, runner, num_seeds: int, **options) -> CompiledEvaluation:
     """Lowers and compiles the rollout of ``num_seeds`` seeds for ``runner``'s shapes.
 
+    The program is lowered from the shapes and dtypes of the runner's arrays alone, not from
+    where they lie: parameters fresh from training (on a one-device mesh, as ``pmap`` leaves
+    them) and the same parameters restored from a checkpoint then give one XLA program, which
+    the persistent compilation cache serves to both.
+
     ``options``: runner_axes, record_frames, over_seeds, on_steps, report_every (``make_rollout``).
     """
     if num_seeds < 1:
         raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
     rollout = make_rollout(env, **options)
     began = time.perf_counter()
+    runner_shapes = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=getattr(x, "weak_type", False)), runner)
     compiled = jax.jit(rollout).lower(
-        runner, jax.ShapeDtypeStruct((num_seeds,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32),
+        runner_shapes, jax.ShapeDtypeStruct((num_seeds,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32),
         jax.ShapeDtypeStruct((num_seeds, 2), jnp.uint32)).compile()
     return CompiledEvaluation(compiled=compiled, num_seeds=num_seeds,
                               compile_seconds=time.perf_counter() - began)
