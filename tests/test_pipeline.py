@@ -2,7 +2,9 @@
 
 One run (about 3 minutes on a 2-core CPU, nearly all of it XLA compiling the collection, the train
 step and the rollout) collects a demonstration in simulation, trains, checkpoints and evaluates;
-the tests check what it leaves on disk against the run's own flags and against each other.
+the tests check what it leaves on disk against the run's own flags and against each other. Its
+evaluation runs EVAL_STEPS control steps, as ``test_eval``'s CLI test does: the same compiled
+rollout, which the persistent compilation cache then serves to whichever of the two runs second.
 """
 
 import json
@@ -15,12 +17,13 @@ from experiments import train
 from tfdp_jax.presets import PRESETS
 
 SMOKE = PRESETS["smoke"].train
+EVAL_STEPS = 8
 
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("smoke")
-    args = train.parse_args(["--task", "keyboard", "--preset", "smoke",
+    args = train.parse_args(["--task", "keyboard", "--preset", "smoke", "--eval-max-steps", str(EVAL_STEPS),
                              "--data-root", str(root / "data"), "--out", str(root / "run")])
     code, results = train.run(args)
     return args, code, results, root
@@ -40,6 +43,7 @@ def test_results_json_is_consistent_with_its_episodes(smoke_run):
     assert written["task"] == "keyboard" and written["variant"] == "tfdp"
     assert written["sampler"] == "ddpm"
     assert train.SMOKE_EVAL_SEEDS == "1" and written["seeds"] == [0]  # one trial: seed 0
+    assert written["max_steps"] == EVAL_STEPS
     episodes = written["episodes"]
     assert [e["seed"] for e in episodes] == written["seeds"]
     assert written["success"] == [e["success"] for e in episodes]
