@@ -2,8 +2,8 @@
 
 Batching and the two-hover ambiguity are checked for every task in ``test_sim_tasks``. The 40
 expert episodes run collection's program (shared with ``test_sim_tasks`` through the persistent
-compilation cache); one compiled single-env rollout without images (any action sequence) serves the tests of
-the rules, which read the TCP path and the events.
+compilation cache); one compiled single-env rollout without images (any action sequence)
+serves the tests of the rules, which read the TCP path and the events.
 """
 
 import jax
