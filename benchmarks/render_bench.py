@@ -15,7 +15,6 @@ geom id only, no shading).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
@@ -26,6 +25,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from tfdp_jax.files import write_json
 from tfdp_jax.sim.render import camera_rays, render
 from tfdp_jax.trace import Camera
 
@@ -141,8 +141,7 @@ def main():
               f"{row['images_per_s']:>9.1f} {row['cpu_ms_per_image']:>10.2f} "
               f"{row['first_call_s']:>8.2f}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=2)
+        write_json(args.json, report)
 
 
 if __name__ == "__main__":

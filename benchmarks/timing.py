@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import datetime
-import json
 import os
 import statistics
 import time
 from typing import Callable
 
 import jax
+
+from tfdp_jax.files import write_json
 
 
 def time_call(call: Callable[[], object], rounds: int = 5, min_round_seconds: float = 0.2) -> dict:
@@ -54,9 +55,8 @@ def run_meta(**extra) -> dict:
 def save_rows(meta: dict, rows: list[dict], json_path: str | None) -> None:
     """Writes {"meta", "rows"} to ``json_path`` (if given); the benches call it after every row,
     so that a run stopped early (a device call's time limit) keeps what it measured."""
-    if json_path:
-        with open(json_path, "w") as f:
-            json.dump({"meta": meta, "rows": rows}, f, indent=2)
+    if json_path:  # atomically: a bench stopped mid-write keeps the previous rows
+        write_json(json_path, {"meta": meta, "rows": rows})
 
 
 def report(table: str, meta: dict, rows: list[dict], json_path: str | None) -> None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import tempfile
@@ -28,6 +27,7 @@ import jax
 
 from tfdp_jax.data import load_dataset
 from tfdp_jax.data.synthetic import write_synthetic_dataset
+from tfdp_jax.files import write_json
 from tfdp_jax.policy import Policy
 from tfdp_jax.presets import PRESETS
 from tfdp_jax.training import TrainConfig, create_train_state, make_train_step, replicate
@@ -103,14 +103,13 @@ def bench_variant(variant, args, dataset, devices) -> dict:
                                     if flops and card_flops else "n/a")}
 
 
-def write_json(args, devices, results) -> None:
+def save_results(args, devices, results) -> None:
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    with open(args.json, "w") as f:
-        json.dump({"device": devices[0].device_kind, "platform": devices[0].platform,
-                   "num_devices": len(devices), "date": time.strftime("%Y-%m-%d"),
-                   "jax": jax.__version__,
-                   "config": {k: v for k, v in vars(args).items() if k != "json"},
-                   "results": results}, f, indent=2)
+    write_json(args.json, {"device": devices[0].device_kind, "platform": devices[0].platform,
+                           "num_devices": len(devices), "date": time.strftime("%Y-%m-%d"),
+                           "jax": jax.__version__,
+                           "config": {k: v for k, v in vars(args).items() if k != "json"},
+                           "results": results})
 
 
 def main(argv=None) -> int:
@@ -148,7 +147,7 @@ def main(argv=None) -> int:
               f"{r['step_ms']:>9.1f} {r['samples_per_s']:>10.1f} {mib['peak_bytes']:>9} "
               f"{mib['step_bytes']:>9} {tflops:>8} {fraction:>8}", flush=True)
         if args.json:  # after every variant, so that a run stopped early keeps what it measured
-            write_json(args, devices, results)
+            save_results(args, devices, results)
     return 0
 
 

@@ -29,7 +29,7 @@ from collections.abc import Callable
 import jax
 import orbax.checkpoint as ocp
 
-from tfdp_jax.files import write_json
+from tfdp_jax.files import write_json, write_text
 from tfdp_jax.policy import Normalizer, Policy, PolicyConfig
 from tfdp_jax.training.config import TrainConfig
 from tfdp_jax.training.state import TrainState, create_train_state
@@ -89,12 +89,11 @@ def run_lock(out_dir: str):
 
 
 def write_run_files(out_dir: str, policy: Policy, config: TrainConfig) -> None:
-    """Writes the three JSON files of a run folder."""
+    """Writes the three JSON files of a run folder, each atomically."""
     os.makedirs(out_dir, exist_ok=True)
     for name, text in ((POLICY_CONFIG, policy.config.to_json()),
                        (NORMALIZER, policy.normalizer.to_json()), (TRAIN_CONFIG, config.to_json())):
-        with open(os.path.join(out_dir, name), "w") as f:
-            f.write(text + "\n")
+        write_text(os.path.join(out_dir, name), text + "\n")
 
 
 def read_run_files(out_dir: str) -> tuple[Policy, TrainConfig]:
