@@ -13,12 +13,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.flatten_util import ravel_pytree
 
 from tfdp_jax.data import load_dataset
 from tfdp_jax.data.synthetic import write_synthetic_dataset
-from tfdp_jax.policy import SMOKE
+from tfdp_jax.policy import SMOKE, Policy
 from tfdp_jax.training import (NonFiniteLossError, TrainConfig, checkpoint_manager, ema_decay,
-                               learning_rate_schedule, load_trained_policy, train)
+                               create_train_state, learning_rate_schedule, load_trained_policy, train)
+from tfdp_jax.training.state import train_state_initializer
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 POLICY = dataclasses.replace(SMOKE, variant="dp")
@@ -71,6 +73,23 @@ def uninterrupted(dataset, tmp_path_factory):
     out = str(tmp_path_factory.mktemp("run_a"))
     _, state, history = train(POLICY, dataset, out, SHORT_RUN)
     return out, state, history
+
+
+def test_runs_that_differ_in_their_seed_share_one_compiled_initialisation(dataset):
+    """The seed reaches the compiled initialisation as an argument: another seed (and other
+    optimiser settings) give one program, the persistent cache's key, and still other
+    parameters; the run's key is the second half of the seed's split."""
+    policy = Policy.for_dataset(POLICY, dataset)
+    configs = [SHORT_RUN, dataclasses.replace(SHORT_RUN, seed=0, learning_rate=3e-3, num_steps=800)]
+    key = jax.random.PRNGKey(0)
+    programs = [train_state_initializer(policy, c).lower(key).as_text() for c in configs]
+    assert programs[0] == programs[1]
+    seed_7, seed_0 = (create_train_state(policy, c) for c in configs)
+    for state, seed in ((seed_7, 7), (seed_0, 0)):
+        np.testing.assert_array_equal(state.rng, jax.random.split(jax.random.PRNGKey(seed))[1])
+        assert int(state.step) == 0
+    flat_7, flat_0 = (np.asarray(ravel_pytree(state.params)[0]) for state in (seed_7, seed_0))
+    assert flat_7.shape == flat_0.shape and np.mean(np.isclose(flat_7, flat_0)) < 0.5
 
 
 def test_stop_and_resume_gives_the_uninterrupted_losses(dataset, uninterrupted, tmp_path):

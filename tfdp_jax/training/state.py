@@ -47,12 +47,22 @@ def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
 
 
 def create_train_state(policy: Policy, config: TrainConfig) -> TrainState:
-    """Fresh parameters (from the seed), their EMA copy and the optimiser state, at step 0."""
+    """Fresh parameters (from ``config.seed``), their EMA copy and the optimiser state, at step 0."""
+    return train_state_initializer(policy, config)(jax.random.PRNGKey(config.seed))
+
+
+def train_state_initializer(policy: Policy, config: TrainConfig):
+    """The jitted ``create(key: uint32[2]) -> TrainState`` behind ``create_train_state``.
+
+    The seed's key is the program's argument rather than a constant in it, so that runs which
+    differ only in their seed (or in the optimiser's hyperparameters, which initialisation does
+    not read) compile one XLA program, which the persistent compilation cache then shares.
+    """
     @jax.jit
-    def create():
-        init_key, rng = jax.random.split(jax.random.PRNGKey(config.seed))
+    def create(key: jax.Array) -> TrainState:
+        init_key, rng = jax.random.split(key)
         params = policy.init(init_key)
         return TrainState(step=jnp.zeros((), jnp.int32), params=params,
                           ema_params=jax.tree.map(jnp.copy, params),
                           opt_state=make_optimizer(config).init(params), rng=rng)
-    return create()
+    return create
