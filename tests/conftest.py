@@ -13,7 +13,8 @@ import os
 
 import jax
 
-_CACHE_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".jax_cache")
+_TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
+_CACHE_DIR = os.path.join(os.path.dirname(_TESTS_DIR), ".jax_cache")
 jax.config.update("jax_compilation_cache_dir", _CACHE_DIR)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
@@ -31,8 +32,11 @@ HEAVIEST_FIRST = (
     "test_policy.py",
     "test_models.py",
 )
+_missing = [name for name in HEAVIEST_FIRST if not os.path.exists(os.path.join(_TESTS_DIR, name))]
+assert not _missing, f"tests/conftest.py: HEAVIEST_FIRST names files that do not exist: {_missing}"
 
 
 def pytest_collection_modifyitems(items):
     rank = {name: i for i, name in enumerate(HEAVIEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: keeps each file's order
+    # a stable sort: each file keeps its own order
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
