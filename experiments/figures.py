@@ -12,6 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from tfdp_jax.eval.plots import FAILURE_COLOR, SUCCESS_COLOR
+from tfdp_jax.files import save_figure
 
 
 def read_paths(path: str) -> dict[str, np.ndarray]:
@@ -44,6 +45,6 @@ def plot_outcome_paths(panels: Sequence[tuple[str, dict | None]], path: str, tit
         axis.set_title(f"{label}: {int(success.sum())} / {len(success)} successes")
     figure.suptitle(title)
     figure.tight_layout()
-    figure.savefig(path, dpi=120)
+    save_figure(figure, path, dpi=120)
     plt.close(figure)
     return path

@@ -1,13 +1,14 @@
 """Atomic writes (``tfdp_jax.files``): the target holds its old contents or the new ones, never a
 part, and a failed write leaves no temporary file behind."""
 
+import errno
 import json
 import os
 
 import numpy as np
 import pytest
 
-from tfdp_jax.files import atomic_open, write_json, write_text
+from tfdp_jax.files import atomic_open, atomic_path, save_figure, write_json, write_text
 
 
 def test_write_json_replaces_the_file_and_reads_back(tmp_path):
@@ -49,3 +50,40 @@ def test_only_write_modes_are_accepted(tmp_path):
     with pytest.raises(ValueError, match="mode must be 'w' or 'wb', got 'a'"):
         with atomic_open(str(tmp_path / "x"), "a"):
             pass
+
+
+def test_a_writer_that_takes_a_file_name_gets_one_with_the_targets_extension(tmp_path):
+    path = str(tmp_path / "rollout.gif")
+    with atomic_path(path) as tmp:
+        assert os.path.dirname(tmp) == str(tmp_path) and tmp.endswith(".gif") and tmp != path
+        with open(tmp, "wb") as f:
+            f.write(b"GIF89a")
+    assert (tmp_path / "rollout.gif").read_bytes() == b"GIF89a"
+    assert os.listdir(tmp_path) == ["rollout.gif"]
+
+
+def test_a_disk_that_fills_up_while_a_figure_is_written_leaves_the_old_file(tmp_path, monkeypatch):
+    """The PNG encoder writes part of the file and then fails (ENOSPC): matplotlib draws before it
+    opens the file, so this is the moment a plain ``savefig`` would leave a truncated figure."""
+    matplotlib = pytest.importorskip("matplotlib")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    path = str(tmp_path / "trajectories.png")
+    figure, axis = plt.subplots()
+    axis.plot([0, 1], [1, 0])
+    assert save_figure(figure, path, dpi=50) == path
+    before = (tmp_path / "trajectories.png").read_bytes()
+    assert before[:8] == b"\x89PNG\r\n\x1a\n"
+
+    def disk_full(image, fp, filename, *args):
+        fp.write(b"\x89PNG half a figure")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setitem(Image.SAVE, "PNG", disk_full)
+    with pytest.raises(OSError, match="No space left"):
+        save_figure(figure, path, dpi=50)
+    plt.close(figure)
+    assert (tmp_path / "trajectories.png").read_bytes() == before
+    assert os.listdir(tmp_path) == ["trajectories.png"]

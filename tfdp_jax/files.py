@@ -2,8 +2,10 @@
 
 Each writer fills a temporary file beside the target and then renames it over the target with
 ``os.replace``, which is atomic on POSIX file systems: the target holds either its old contents
-or the new ones. A write that fails (a full disk, a value JSON cannot hold) removes the temporary
-file, leaves the target untouched and raises.
+or the new ones. A write that fails (a full disk, a value JSON cannot hold, a figure that cannot
+be drawn) removes the temporary file, leaves the target untouched and raises. The temporary file
+keeps the target's extension (``plot.tmp.png`` for ``plot.png``), so that writers which choose the
+format from the name (matplotlib, imageio) write the target's format.
 """
 
 from __future__ import annotations
@@ -14,20 +16,37 @@ import os
 
 
 @contextlib.contextmanager
-def atomic_open(path: str, mode: str = "w"):
-    """Opens a temporary file beside ``path`` for writing (``mode`` 'w' or 'wb'); on a clean exit
-    it replaces ``path``, on an exception it is removed and ``path`` keeps what it held."""
-    if mode not in ("w", "wb"):
-        raise ValueError(f"mode must be 'w' or 'wb', got {mode!r}")
-    tmp = f"{path}.tmp"
+def atomic_path(path: str):
+    """Yields a temporary path beside ``path`` with the same extension, for a writer that takes a
+    file name; on a clean exit the file written there replaces ``path``, on an exception it is
+    removed and ``path`` keeps what it held."""
+    root, extension = os.path.splitext(path)
+    tmp = f"{root}.tmp{extension}"
     try:
-        with open(tmp, mode) as f:
-            yield f
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp)
         raise
+
+
+@contextlib.contextmanager
+def atomic_open(path: str, mode: str = "w"):
+    """Opens a temporary file beside ``path`` for writing (``mode`` 'w' or 'wb'); on a clean exit
+    it replaces ``path``, on an exception it is removed and ``path`` keeps what it held."""
+    if mode not in ("w", "wb"):
+        raise ValueError(f"mode must be 'w' or 'wb', got {mode!r}")
+    with atomic_path(path) as tmp, open(tmp, mode) as f:
+        yield f
+
+
+def save_figure(figure, path: str, **savefig_kwargs) -> str:
+    """Saves a matplotlib ``figure`` to ``path`` atomically (its format from the extension);
+    returns ``path``."""
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, **savefig_kwargs)
+    return path
 
 
 def write_text(path: str, text: str) -> None:

@@ -10,6 +10,7 @@ import jax
 import numpy as np
 
 from tfdp_jax.eval.rollout import Rollouts
+from tfdp_jax.files import atomic_path, save_figure
 
 SUCCESS_COLOR, FAILURE_COLOR = "#2a9d3f", "#d1342c"
 
@@ -46,7 +47,7 @@ def plot_trajectories(rollouts: Rollouts, path: str, *, title: str | None = None
     if title:
         figure.suptitle(title)
     figure.tight_layout()
-    figure.savefig(path, dpi=120)
+    save_figure(figure, path, dpi=120)
     plt.close(figure)
     return path
 
@@ -81,8 +82,9 @@ def write_video(rollouts: Rollouts, path: str, rendering, *, fps: float = 10.0,
 
     height = rollouts.frames.shape[1]
     frames = trace_view_frames(rollouts, rendering, scale=max(1, -(-min_height // height)))
-    if path.endswith(".gif"):
-        imageio.mimsave(path, list(frames), duration=1.0 / fps, loop=0)
-    else:
-        imageio.mimsave(path, list(frames), fps=fps)
+    with atomic_path(path) as tmp:
+        if path.endswith(".gif"):
+            imageio.mimsave(tmp, list(frames), duration=1.0 / fps, loop=0)
+        else:
+            imageio.mimsave(tmp, list(frames), fps=fps)
     return path

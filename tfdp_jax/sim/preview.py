@@ -5,6 +5,8 @@ Needs matplotlib (the ``viz`` extra), imported here only.
 
 import numpy as np
 
+from tfdp_jax.files import save_figure
+
 
 def preview_sheet(episode: dict, path: str, columns: int = 5, camera_names=("global", "side", "wrist")) -> None:
     """Writes a PNG: one row per camera at ``columns`` evenly spaced steps, then the TCP path.
@@ -48,5 +50,5 @@ def preview_sheet(episode: dict, path: str, columns: int = 5, camera_names=("glo
     side.set_ylabel("TCP (m)")
     side.legend(fontsize=8)
     fig.colorbar(sc, ax=top, label="step")
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)

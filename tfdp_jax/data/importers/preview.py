@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from tfdp_jax.files import save_figure
 from tfdp_jax.trace import Camera, project
 
 
@@ -45,6 +46,6 @@ def trace_preview(episodes: list[dict], path: str, columns: int = 5) -> str:
             ax.set_title(f"t = {t}" + ("" if valid[t] else " (behind camera)"), fontsize=8)
     fig.suptitle("global camera, end-effector trace projected with the calibration", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path
