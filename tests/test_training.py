@@ -18,9 +18,10 @@ from jax.flatten_util import ravel_pytree
 from tfdp_jax.data import load_dataset
 from tfdp_jax.data.synthetic import write_synthetic_dataset
 from tfdp_jax.policy import SMOKE, Policy
+from tfdp_jax.policy.policy import initial_params
 from tfdp_jax.training import (NonFiniteLossError, TrainConfig, checkpoint_manager, ema_decay,
                                create_train_state, learning_rate_schedule, load_trained_policy, train)
-from tfdp_jax.training.state import train_state_initializer
+from tfdp_jax.training.state import initial_state
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 POLICY = dataclasses.replace(SMOKE, variant="dp")
@@ -77,17 +78,23 @@ def uninterrupted(dataset, tmp_path_factory):
 
 def test_runs_that_differ_in_their_seed_share_one_compiled_initialisation(dataset):
     """The seed reaches the compiled initialisation as an argument: another seed (and other
-    optimiser settings) give one program, the persistent cache's key, and still other
-    parameters; the run's key is the second half of the seed's split."""
+    optimiser settings, another sampler) give the same programs, the persistent cache's keys, and
+    still other parameters; the run's key is the second half of the seed's split."""
     policy = Policy.for_dataset(POLICY, dataset)
+    ddim = Policy.for_dataset(dataclasses.replace(POLICY, sampler="ddim", num_inference_steps=2), dataset)
     configs = [SHORT_RUN, dataclasses.replace(SHORT_RUN, seed=0, learning_rate=3e-3, num_steps=800)]
     key = jax.random.PRNGKey(0)
-    programs = [train_state_initializer(policy, c).lower(key).as_text() for c in configs]
-    assert programs[0] == programs[1]
+    inits = [initial_params.lower(p.config, p.action_dim, key).as_text() for p in (policy, ddim)]
+    assert inits[0] == inits[1]
+    params = policy.init(key)
+    states = [initial_state.lower(params, key, c).as_text() for c in configs]
+    assert states[0] == states[1]
     seed_7, seed_0 = (create_train_state(policy, c) for c in configs)
     for state, seed in ((seed_7, 7), (seed_0, 0)):
         np.testing.assert_array_equal(state.rng, jax.random.split(jax.random.PRNGKey(seed))[1])
         assert int(state.step) == 0
+        for p, ema in zip(jax.tree.leaves(state.params), jax.tree.leaves(state.ema_params)):
+            np.testing.assert_array_equal(p, ema)
     flat_7, flat_0 = (np.asarray(ravel_pytree(state.params)[0]) for state in (seed_7, seed_0))
     assert flat_7.shape == flat_0.shape and np.mean(np.isclose(flat_7, flat_0)) < 0.5
 

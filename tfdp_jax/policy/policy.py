@@ -9,6 +9,7 @@ inference sees the centre crop of the same size.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -19,6 +20,22 @@ from tfdp_jax.data import center_crop
 from tfdp_jax.policy.config import PolicyConfig
 from tfdp_jax.policy.network import PolicyNetwork
 from tfdp_jax.policy.normalizer import Normalizer
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def initial_params(config: PolicyConfig, action_dim: int, rng: jax.Array):
+    """Flax's initialisation of the ``PolicyNetwork`` of ``config`` for actions of size
+    ``action_dim``, from ``rng`` (a key), as one compiled program.
+
+    Run eagerly, Flax compiles every layer's initialiser as a program of its own, each too short
+    for the persistent compilation cache, so that every process paid them again; as one program
+    the cache keeps it, and policies whose networks are equal (whatever their sampler or seed)
+    share it.
+    """
+    obs = {s: jnp.zeros((1, config.obs_steps, *config.crop_size, 3), jnp.float32) for s in config.streams}
+    obs["ee_pos"] = jnp.zeros((1, config.obs_steps, 3), jnp.float32)
+    x = jnp.zeros((1, config.prediction_horizon, action_dim), jnp.float32)
+    return PolicyNetwork(config).init(rng, obs, x, jnp.zeros((1,), jnp.int32))["params"]
 
 
 @struct.dataclass
@@ -55,12 +72,8 @@ class Policy:
         return make_sampler(cfg.sampler, cfg.num_train_steps, cfg.num_inference_steps, cfg.clip_sample)
 
     def init(self, rng: jax.Array):
-        """Fresh parameters for observations of the configured crop size."""
-        cfg = self.config
-        obs = {s: jnp.zeros((1, cfg.obs_steps, *cfg.crop_size, 3), jnp.float32) for s in cfg.streams}
-        obs["ee_pos"] = jnp.zeros((1, cfg.obs_steps, 3), jnp.float32)
-        x = jnp.zeros((1, cfg.prediction_horizon, self.action_dim), jnp.float32)
-        return self.network.init(rng, obs, x, jnp.zeros((1,), jnp.int32))["params"]
+        """Fresh parameters for observations of the configured crop size (``initial_params``)."""
+        return initial_params(self.config, self.action_dim, rng)
 
     def model_inputs(self, obs: dict[str, jax.Array]) -> dict[str, jax.Array]:
         """uint8 images -> float32 [0, 1]; ee_pos -> [-1, 1]; only the variant's streams."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -47,22 +48,20 @@ def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
 
 
 def create_train_state(policy: Policy, config: TrainConfig) -> TrainState:
-    """Fresh parameters (from ``config.seed``), their EMA copy and the optimiser state, at step 0."""
-    return train_state_initializer(policy, config)(jax.random.PRNGKey(config.seed))
+    """Fresh parameters (from ``config.seed``), their EMA copy and the optimiser state, at step 0.
 
-
-def train_state_initializer(policy: Policy, config: TrainConfig):
-    """The jitted ``create(key: uint32[2]) -> TrainState`` behind ``create_train_state``.
-
-    The seed's key is the program's argument rather than a constant in it, so that runs which
-    differ only in their seed (or in the optimiser's hyperparameters, which initialisation does
-    not read) compile one XLA program, which the persistent compilation cache then shares.
+    Two compiled programs, neither holding the seed (an argument of each): the policy's
+    initialisation (``Policy.init``, shared by every run and test of the same network) and the
+    state around the parameters (``initial_state``), which no optimiser hyperparameter enters.
     """
-    @jax.jit
-    def create(key: jax.Array) -> TrainState:
-        init_key, rng = jax.random.split(key)
-        params = policy.init(init_key)
-        return TrainState(step=jnp.zeros((), jnp.int32), params=params,
-                          ema_params=jax.tree.map(jnp.copy, params),
-                          opt_state=make_optimizer(config).init(params), rng=rng)
-    return create
+    init_key, rng = jax.random.split(jax.random.PRNGKey(config.seed))
+    return initial_state(policy.init(init_key), rng, config)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def initial_state(params, rng: jax.Array, config: TrainConfig) -> TrainState:
+    """The TrainState at step 0 around ``params``: an EMA copy and AdamW's initial state (its
+    moments at zero; the optimiser's hyperparameters do not enter, so configurations that differ
+    in them compile one program)."""
+    return TrainState(step=jnp.zeros((), jnp.int32), params=params, ema_params=jax.tree.map(jnp.copy, params),
+                      opt_state=make_optimizer(config).init(params), rng=rng)
