@@ -14,6 +14,7 @@ import sys
 
 import numpy as np
 
+from experiments.compilation_cache import use_compilation_cache
 from tfdp_jax.sim import TASKS
 from tfdp_jax.data.collect import collect_demos
 
@@ -45,6 +46,7 @@ def print_progress(p: dict) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    use_compilation_cache()
     meta = collect_demos(args.task, args.episodes, args.out, seed=args.seed, image_size=args.image_size,
                          batch_size=args.batch_size, progress=print_progress)
     print(f"wrote {meta['succeeded']} episodes ({meta['attempted']} attempted) to {args.out}")

@@ -21,6 +21,7 @@ import time
 from typing import Callable, Sequence
 
 from experiments.cli import HelpFormatter, parse_seeds, renamed
+from experiments.compilation_cache import use_compilation_cache
 from experiments.progress import ProgressBar
 from tfdp_jax.diffusion import KINDS
 from tfdp_jax.files import atomic_open, write_json
@@ -270,6 +271,7 @@ def exit_code(evaluation: Callable[[], dict], interrupted: str) -> tuple[int, di
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    use_compilation_cache()
 
     def evaluation() -> dict:
         try:

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments.cli import parse_seeds, renamed
+from experiments.compilation_cache import use_compilation_cache
 from tfdp_jax.eval import device_description
 from tfdp_jax.files import write_json
 from tfdp_jax.presets import override
@@ -70,6 +71,7 @@ def task_overrides(task: str, assignments: list[str]) -> dict:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    use_compilation_cache()
     env = make_env(args.task, **args.overrides)
     axis = AXES[args.axis]
 

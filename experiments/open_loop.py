@@ -26,6 +26,7 @@ import jax
 import numpy as np
 
 from experiments.cli import HelpFormatter, parse_seeds
+from experiments.compilation_cache import use_compilation_cache
 from experiments.evaluate import with_sampler
 from experiments.progress import ProgressBar
 from tfdp_jax.diffusion import KINDS
@@ -236,6 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    use_compilation_cache()
 
     def warn(message):
         print(f"warning: {message}", file=sys.stderr, flush=True)

@@ -39,6 +39,7 @@ import sys
 
 from experiments import cells, evaluate, train
 from experiments.cli import HelpFormatter, comma_list, parse_seeds, renamed
+from experiments.compilation_cache import use_compilation_cache
 from experiments.evaluate import PATHS
 from experiments.figures import plot_outcome_paths, read_paths
 from experiments.tables import METHODS, read_benchmarks, tables_markdown, tables_record
@@ -174,6 +175,7 @@ def write_figures(out: str, tasks, core: str, clean: dict) -> None:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    use_compilation_cache()
     if args.preset is None:
         args.preset = train.default_preset()
         print(f"preset {args.preset!r} (by JAX's backend; --preset chooses)", file=sys.stderr)

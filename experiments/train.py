@@ -32,6 +32,7 @@ from collections.abc import Sequence
 import jax
 
 from experiments.cli import HelpFormatter, by_preset, parse_seeds, renamed
+from experiments.compilation_cache import use_compilation_cache
 from experiments.evaluate import run_evaluation, summary_line
 from experiments.progress import ProgressBar
 from tfdp_jax.data import load_dataset
@@ -466,7 +467,9 @@ def _run_job(policy_config, config, out, *, task, data, data_root, episodes, ima
 
 
 def main(argv=None) -> int:
-    return run(parse_args(argv))[0]
+    args = parse_args(argv)
+    use_compilation_cache()
+    return run(args)[0]
 
 
 if __name__ == "__main__":
