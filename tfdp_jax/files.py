@@ -2,10 +2,11 @@
 
 Each writer fills a temporary file beside the target and then renames it over the target with
 ``os.replace``, which is atomic on POSIX file systems: the target holds either its old contents
-or the new ones. A write that fails (a full disk, a value JSON cannot hold, a figure that cannot
-be drawn) removes the temporary file, leaves the target untouched and raises. The temporary file
-keeps the target's extension (``plot.tmp.png`` for ``plot.png``), so that writers which choose the
-format from the name (matplotlib, imageio) write the target's format.
+or the new ones. A write that fails (a full disk, a value JSON cannot hold, an image encoder that
+stops mid-file) removes the temporary file, leaves the target untouched and raises. The temporary
+file keeps the target's extension (``plot.tmp.png`` for ``plot.png``), so that writers which choose
+the format from the name (matplotlib, imageio) write the target's format; it is not a name that
+the dataset and run readers take for theirs (``episode_000.tmp.npz`` is no ``episode_NNN.npz``).
 """
 
 from __future__ import annotations
