@@ -30,7 +30,8 @@ from tfdp_jax.data.synthetic import write_synthetic_dataset
 from tfdp_jax.files import write_json
 from tfdp_jax.policy import Policy
 from tfdp_jax.presets import PRESETS
-from tfdp_jax.training import TrainConfig, create_train_state, make_train_step, replicate
+from tfdp_jax.training import (Hyperparameters, TrainConfig, create_train_state, make_train_step,
+                               replicate)
 
 VARIANTS = ("dp", "tfdp_trace", "tfdp", "dp_histact")
 
@@ -77,16 +78,17 @@ def bench_variant(variant, args, dataset, devices) -> dict:
     state = replicate(create_train_state(policy, config), devices)
     data = replicate(dataset, devices)
     normalizer = replicate(policy.normalizer, devices)
-    step = make_train_step(policy.config, policy.action_dim, config, devices)
+    hyperparameters = replicate(Hyperparameters.of(config), devices)
+    step = make_train_step(policy.config, policy.action_dim, config.batch_size, devices)
 
     start = time.perf_counter()
-    compiled = step.lower(state, data, normalizer).compile()
+    compiled = step.lower(state, data, normalizer, hyperparameters).compile()
     compile_s = time.perf_counter() - start
-    state, metrics = compiled(state, data, normalizer)
+    state, metrics = compiled(state, data, normalizer, hyperparameters)
     jax.block_until_ready(metrics)
     start = time.perf_counter()
     for _ in range(args.steps):
-        state, metrics = compiled(state, data, normalizer)
+        state, metrics = compiled(state, data, normalizer, hyperparameters)
     jax.block_until_ready((state, metrics))
     seconds = (time.perf_counter() - start) / args.steps
     params = sum(x.size for x in jax.tree.leaves(jax.tree.map(lambda x: x[0], state.params)))

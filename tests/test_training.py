@@ -12,6 +12,7 @@ import textwrap
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 from jax.flatten_util import ravel_pytree
 
@@ -19,33 +20,45 @@ from tfdp_jax.data import load_dataset
 from tfdp_jax.data.synthetic import write_synthetic_dataset
 from tfdp_jax.policy import SMOKE, Policy
 from tfdp_jax.policy.policy import initial_params
-from tfdp_jax.training import (NonFiniteLossError, TrainConfig, checkpoint_manager, ema_decay,
-                               create_train_state, learning_rate_schedule, load_trained_policy, train)
+from tfdp_jax.training import (Hyperparameters, NonFiniteLossError, TrainConfig, checkpoint_manager,
+                               create_train_state, ema_decay, learning_rate_schedule,
+                               load_trained_policy, make_train_step, replicate, train)
 from tfdp_jax.training.state import initial_state
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 POLICY = dataclasses.replace(SMOKE, variant="dp")
-SHORT_RUN = TrainConfig(batch_size=4, num_steps=6, warmup_steps=2, learning_rate=1e-3,
+SHORT_RUN = TrainConfig(batch_size=8, num_steps=6, warmup_steps=2, learning_rate=1e-3,
                         checkpoint_every=3, log_every=1, seed=7)
 
 
-def test_ema_decay_is_diffusion_policys_warmup():
+def _ema_reference(n, power=0.75):
+    k = max(n - 1, 0)
+    return 0.0 if k == 0 else min(1 - (1 + k) ** -power, 0.9999)
+
+
+def _learning_rate_reference(step, peak, warmup, total):
+    if step < warmup:
+        return peak * step / warmup
+    return 0.5 * peak * (1 + math.cos(math.pi * min((step - warmup) / max(total - warmup, 1), 1)))
+
+
+@pytest.mark.parametrize("as_arrays", [False, True])
+def test_ema_decay_is_diffusion_policys_warmup(as_arrays):
     config = TrainConfig()
+    numbers = Hyperparameters.of(config) if as_arrays else config
     for n in (0, 1, 2, 3, 50, 10_000, 10_000_000):
-        k = max(n - 1, 0)
-        expected = 0.0 if k == 0 else min(1 - (1 + k) ** -0.75, 0.9999)
-        assert float(ema_decay(jnp.int32(n), config)) == pytest.approx(expected, rel=1e-6, abs=1e-7)
+        assert float(ema_decay(jnp.int32(n), numbers)) == pytest.approx(_ema_reference(n), rel=1e-6, abs=1e-7)
 
 
-def test_learning_rate_warms_up_linearly_then_decays_by_cosine():
+@pytest.mark.parametrize("as_arrays", [False, True])
+def test_learning_rate_warms_up_linearly_then_decays_by_cosine(as_arrays):
     config = TrainConfig(warmup_steps=500, num_steps=10_500)
-    schedule = learning_rate_schedule(config)
-    for step in (0, 250, 500, 3000, 5500, 10_500):
-        if step <= 500:
-            expected = 1e-4 * step / 500
-        else:
-            expected = 0.5e-4 * (1 + math.cos(math.pi * (step - 500) / 10_000))
+    schedule = learning_rate_schedule(Hyperparameters.of(config) if as_arrays else config)
+    for step in (0, 250, 500, 3000, 5500, 10_500, 12_000):
+        expected = _learning_rate_reference(step, 1e-4, 500, 10_500)
         assert float(schedule(step)) == pytest.approx(expected, rel=1e-5, abs=1e-12)
+    no_warmup = learning_rate_schedule(TrainConfig(warmup_steps=0, num_steps=100, learning_rate=1.0))
+    assert float(no_warmup(0)) == pytest.approx(1.0) and float(no_warmup(100)) == pytest.approx(0.0, abs=1e-7)
 
 
 @pytest.fixture(scope="module")
@@ -56,6 +69,10 @@ def dataset_dir(tmp_path_factory):
 @pytest.fixture(scope="module")
 def dataset(dataset_dir):
     return load_dataset(dataset_dir, POLICY.rendering)
+
+
+def _unreplicated(tree):
+    return jax.tree.map(lambda x: x[0], tree)
 
 
 class _Stop(Exception):
@@ -97,6 +114,32 @@ def test_runs_that_differ_in_their_seed_share_one_compiled_initialisation(datase
             np.testing.assert_array_equal(p, ema)
     flat_7, flat_0 = (np.asarray(ravel_pytree(state.params)[0]) for state in (seed_7, seed_0))
     assert flat_7.shape == flat_0.shape and np.mean(np.isclose(flat_7, flat_0)) < 0.5
+
+
+def test_one_compiled_step_follows_the_learning_rate_and_ema_it_is_given(dataset):
+    """The optimiser's and the EMA's numbers are an argument of the step: configurations that
+    differ only in them get the same compiled step (one program for a learning-rate or epoch
+    sweep), and the step reports the schedule's learning rate and the EMA decay of the numbers
+    it is given at the state's step; a zero learning rate leaves the parameters where they are."""
+    policy = Policy.for_dataset(POLICY, dataset)
+    devices = jax.local_devices()[:1]
+    other = dataclasses.replace(SHORT_RUN, learning_rate=3e-3, warmup_steps=0, num_steps=800,
+                                ema_power=0.5, weight_decay=0.0, seed=0)
+    step = make_train_step(policy.config, policy.action_dim, SHORT_RUN.batch_size, devices)
+    assert make_train_step(policy.config, policy.action_dim, other.batch_size, devices) is step
+    data, normalizer = replicate(dataset, devices), replicate(policy.normalizer, devices)
+    start = create_train_state(policy, SHORT_RUN)  # as after 5 updates: the step and AdamW's count
+    start = start.replace(step=jnp.int32(5), opt_state=optax.tree.set(start.opt_state, count=jnp.int32(5)))
+    for config in (SHORT_RUN, other, dataclasses.replace(other, learning_rate=0.0)):
+        state, metrics = step(replicate(start, devices), data, normalizer,
+                              replicate(Hyperparameters.of(config), devices))
+        expected_lr = _learning_rate_reference(5, config.learning_rate, config.warmup_steps, config.num_steps)
+        assert float(metrics["learning_rate"][0]) == pytest.approx(expected_lr, rel=1e-5, abs=1e-12)
+        assert float(metrics["ema_decay"][0]) == pytest.approx(_ema_reference(5, config.ema_power), rel=1e-6)
+        assert int(state.step[0]) == 6
+        after, before = (np.asarray(ravel_pytree(p)[0]) for p in (_unreplicated(state.params), start.params))
+        moved = np.mean(after != before)
+        assert moved > 0.5 if config.learning_rate > 0 else moved == 0, (config, moved)
 
 
 def test_stop_and_resume_gives_the_uninterrupted_losses(dataset, uninterrupted, tmp_path):

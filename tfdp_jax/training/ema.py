@@ -19,7 +19,8 @@ from tfdp_jax.training.config import TrainConfig
 
 
 def ema_decay(update: jax.Array, config: TrainConfig) -> jax.Array:
-    """decay(n) for update number ``update`` (an int32 scalar)."""
+    """decay(n) for update number ``update`` (an int32 scalar); ``config`` is a TrainConfig or its
+    numbers as arrays (``state.Hyperparameters``)."""
     k = jnp.maximum(update - config.ema_update_after_step - 1, 0).astype(jnp.float32)
     value = 1.0 - (1.0 + k / config.ema_inv_gamma) ** (-config.ema_power)
     value = jnp.clip(value, config.ema_min_decay, config.ema_max_decay)

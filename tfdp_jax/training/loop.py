@@ -26,7 +26,7 @@ from tfdp_jax.training.checkpoint import (RunFolderError, checkpoint_manager, re
                                           refuse_existing_run, restore_latest, save_state, set_aside,
                                           write_run_files)
 from tfdp_jax.training.config import TrainConfig
-from tfdp_jax.training.state import TrainState, create_train_state
+from tfdp_jax.training.state import Hyperparameters, TrainState, create_train_state
 from tfdp_jax.training.step import make_train_step, replicate
 
 
@@ -116,7 +116,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     else:
         refuse_existing_run(out_dir, config)
         write_run_files(out_dir, policy, config)
-    train_step = make_train_step(policy.config, policy.action_dim, config, devices)
+    train_step = make_train_step(policy.config, policy.action_dim, config.batch_size, devices)
     state = create_train_state(policy, config)
     if resuming:
         state, incomplete = restore_latest(out_dir, config, state, report)
@@ -126,6 +126,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     replicated = replicate(state, devices)
     data = replicate(dataset, devices)
     normalizer = replicate(policy.normalizer, devices)
+    hyperparameters = replicate(Hyperparameters.of(config), devices)
     history = {"step": [], "loss": []}
     pending, started, last_report = [], time.perf_counter(), time.perf_counter()
     snapshot_steps = set(snapshot_steps)
@@ -166,7 +167,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
 
     try:
         for done in range(first_step + 1, config.num_steps + 1):
-            replicated, metrics = train_step(replicated, data, normalizer)
+            replicated, metrics = train_step(replicated, data, normalizer, hyperparameters)
             pending.append(metrics)
             save = done % config.checkpoint_every == 0 or done == config.num_steps
             snapshot = done in snapshot_steps and on_snapshot is not None

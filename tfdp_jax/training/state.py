@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -34,15 +35,61 @@ class TrainState:
     rng: jax.Array
 
 
-def learning_rate_schedule(config: TrainConfig) -> optax.Schedule:
-    """Linear warm-up from 0 over ``warmup_steps``, then cosine decay to 0 at ``num_steps``."""
-    return optax.warmup_cosine_decay_schedule(
-        init_value=0.0, peak_value=config.learning_rate, warmup_steps=config.warmup_steps,
-        decay_steps=max(config.num_steps, config.warmup_steps + 1), end_value=0.0)
+@struct.dataclass
+class Hyperparameters:
+    """The optimiser's and the EMA's numbers as scalar arrays: an argument of the compiled train
+    step, not constants inside it, so runs that differ only in them (a learning-rate or epoch
+    sweep, another seed) share one XLA program and the persistent cache's entry.
+
+    The fields are ``TrainConfig``'s of the same names (float32, the step counts int32):
+    learning_rate, adam_b1, adam_b2, adam_eps, weight_decay, warmup_steps, num_steps, ema_power,
+    ema_max_decay, ema_inv_gamma, ema_min_decay, ema_update_after_step.
+    """
+
+    learning_rate: jax.Array
+    adam_b1: jax.Array
+    adam_b2: jax.Array
+    adam_eps: jax.Array
+    weight_decay: jax.Array
+    warmup_steps: jax.Array
+    num_steps: jax.Array
+    ema_power: jax.Array
+    ema_max_decay: jax.Array
+    ema_inv_gamma: jax.Array
+    ema_min_decay: jax.Array
+    ema_update_after_step: jax.Array
+
+    @classmethod
+    def of(cls, config: TrainConfig) -> "Hyperparameters":
+        """``config``'s values as arrays (float32; int32 for the step counts)."""
+        def array(name):
+            value = getattr(config, name)
+            return jnp.asarray(value, jnp.int32 if "step" in name else jnp.float32)
+        return cls(**{f.name: array(f.name) for f in dataclasses.fields(cls)})
 
 
-def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
-    """AdamW (the paper's) on the warm-up + cosine schedule."""
+def learning_rate_schedule(config: TrainConfig | Hyperparameters) -> optax.Schedule:
+    """lr(s): linear warm-up from 0 over W = ``warmup_steps``, then cosine decay to 0 at
+    N = ``num_steps``:
+
+        lr(s) = peak · s / W                              for s < W,
+              = peak · (1 + cos(π · min((s - W) / max(N - W, 1), 1))) / 2   otherwise,
+
+    with peak = ``learning_rate``; the numbers may be arrays (``Hyperparameters``).
+    """
+    def schedule(step):
+        s = jnp.asarray(step, jnp.float32)
+        warmup = jnp.asarray(config.warmup_steps, jnp.float32)
+        decay = jnp.maximum(jnp.asarray(config.num_steps, jnp.float32) - warmup, 1.0)
+        cosine = 0.5 * config.learning_rate * (1.0 + jnp.cos(jnp.pi * jnp.clip((s - warmup) / decay, 0.0, 1.0)))
+        return jnp.where(s < warmup, config.learning_rate * s / jnp.maximum(warmup, 1.0), cosine)
+    return schedule
+
+
+def make_optimizer(config: TrainConfig | Hyperparameters) -> optax.GradientTransformation:
+    """AdamW (the paper's) on the warm-up + cosine schedule. Its state's structure does not
+    depend on the numbers, so ``initial_state`` builds it from the TrainConfig and the step
+    updates it with the same numbers as arrays."""
     return optax.adamw(learning_rate_schedule(config), b1=config.adam_b1, b2=config.adam_b2,
                        eps=config.adam_eps, weight_decay=config.weight_decay)
 

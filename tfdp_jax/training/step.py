@@ -24,9 +24,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from tfdp_jax.data import Dataset, sample_windows
 from tfdp_jax.policy import Normalizer, Policy, PolicyConfig
-from tfdp_jax.training.config import TrainConfig
 from tfdp_jax.training.ema import ema_decay, ema_update
-from tfdp_jax.training.state import TrainState, learning_rate_schedule, make_optimizer
+from tfdp_jax.training.state import Hyperparameters, TrainState, learning_rate_schedule, make_optimizer
 
 AXIS = "batch"
 
@@ -54,30 +53,30 @@ def example_keys(rng: jax.Array, step: jax.Array, indices: jax.Array) -> tuple[j
     return keys[:, 0], keys[:, 1]
 
 
-def make_train_step(policy_config: PolicyConfig, action_dim: int, config: TrainConfig,
+def make_train_step(policy_config: PolicyConfig, action_dim: int, batch_size: int,
                     devices: Sequence[jax.Device]):
-    """The step ``(state, dataset, normalizer) -> (state, metrics)`` pmapped over ``devices``.
+    """The step ``(state, dataset, normalizer, hyperparameters) -> (state, metrics)`` pmapped over
+    ``devices``, for a global batch of ``batch_size``.
 
-    All three arguments carry a leading device axis (``replicate(x, devices)``); the state is
-    donated. The normaliser is an argument, not a constant, so one compiled step serves any
-    dataset of the same shapes: the step is cached on its (hashable) configuration. Metrics
-    ('loss', 'grad_norm', 'learning_rate', 'ema_decay') are float32 scalars per device, equal
-    on all devices.
+    All four arguments carry a leading device axis (``replicate(x, devices)``); the state is
+    donated. The normaliser and the optimiser's and EMA's numbers (``Hyperparameters.of(config)``)
+    are arguments, not constants, so one compiled step serves any dataset of the same shapes and
+    any learning rate, schedule length, warm-up or EMA setting: the step is cached on the policy's
+    (hashable) configuration, the batch and the devices. Metrics ('loss', 'grad_norm',
+    'learning_rate', 'ema_decay') are float32 scalars per device, equal on all devices.
     """
-    if config.batch_size % len(devices):
+    if batch_size % len(devices):
         raise ValueError(f"batch_size must be a multiple of the {len(devices)} devices, got "
-                         f"{config.batch_size}")
-    return _pmapped_step(policy_config, action_dim, config, tuple(devices))
+                         f"{batch_size}")
+    return _pmapped_step(policy_config, action_dim, batch_size, tuple(devices))
 
 
 @functools.lru_cache(maxsize=16)
-def _pmapped_step(policy_config: PolicyConfig, action_dim: int, config: TrainConfig, devices):
-    per_device = config.batch_size // len(devices)
+def _pmapped_step(policy_config: PolicyConfig, action_dim: int, batch_size: int, devices):
+    per_device = batch_size // len(devices)
     cfg = policy_config
-    optimizer = make_optimizer(config)
-    schedule = learning_rate_schedule(config)
 
-    def step(state: TrainState, dataset: Dataset, normalizer: Normalizer):
+    def step(state: TrainState, dataset: Dataset, normalizer: Normalizer, hyper: Hyperparameters):
         policy = Policy(normalizer=normalizer, config=cfg, action_dim=action_dim)
         first = jax.lax.axis_index(AXIS) * per_device
         window_keys, noise_keys = example_keys(state.rng, state.step,
@@ -90,11 +89,11 @@ def _pmapped_step(policy_config: PolicyConfig, action_dim: int, config: TrainCon
 
         loss, grads = jax.value_and_grad(loss_fn)(state.params)
         grads, loss = jax.lax.pmean((grads, loss), AXIS)
-        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        updates, opt_state = make_optimizer(hyper).update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-        decay = ema_decay(state.step, config)
+        decay = ema_decay(state.step, hyper)
         metrics = {"loss": loss, "grad_norm": optax.tree.norm(grads),
-                   "learning_rate": schedule(state.step), "ema_decay": decay}
+                   "learning_rate": learning_rate_schedule(hyper)(state.step), "ema_decay": decay}
         return state.replace(step=state.step + 1, params=params,
                              ema_params=ema_update(state.ema_params, params, decay),
                              opt_state=opt_state), metrics
