@@ -1,9 +1,10 @@
 """The keyboard task: expert success on 40 seeds, its rules and cameras.
 
 Batching and the two-hover ambiguity are checked for every task in ``test_sim_tasks``. The 40
-expert episodes run collection's program (shared with ``test_sim_tasks`` through the persistent
-compilation cache); one compiled single-env rollout without images (any action sequence)
-serves the tests of the rules, which read the TCP path and the events.
+expert episodes run collection's programs (shared with ``test_sim_tasks`` through the persistent
+compilation cache), and so do the tests of the rules: their scripted action sequences go
+through the expert episodes' own compiled rollout (``demos.recorded_rollout``), and they read
+the TCP path and the events.
 """
 
 import jax
@@ -32,7 +33,8 @@ def keys():
 
 @pytest.fixture(scope="module")
 def single_rollout(env):
-    return jax.jit(lambda state, actions: demos.rollout(env, state, actions, render=False))
+    """Any (max_steps, 4) action sequence from a state: collection's own compiled rollout."""
+    return lambda state, actions: jax.device_get(demos.recorded_rollout(env, state, actions))
 
 
 @pytest.fixture(scope="module")
@@ -108,8 +110,8 @@ def _press_script(env, state, key_order):
 def test_wrong_presses_fail_the_episode(env, single_rollout, order, code):
     state = jax.jit(env.reset)(jax.random.PRNGKey(5))
     final, _ = single_rollout(state, _press_script(env, state, order))
-    assert bool(final.failed) and not bool(final.success)
-    np.testing.assert_array_equal(np.asarray(final.events[: len(code)]), code)
+    assert bool(final["failed"]) and not bool(final["success"])
+    np.testing.assert_array_equal(final["events"][: len(code)], code)
 
 
 def test_nan_and_out_of_box_actions_are_held_clipped_and_counted(env, single_rollout):
@@ -119,10 +121,10 @@ def test_nan_and_out_of_box_actions_are_held_clipped_and_counted(env, single_rol
     actions[40:45] = np.nan
     actions[60:63] = [0.45, 0.1, 2.0, 1.0]  # far above the workspace box
     final, traj = single_rollout(state, jnp.asarray(actions))
-    assert int(final.metrics["action_nan"]) == 5 and int(final.metrics["action_clipped"]) == 3
+    assert int(final["metrics"]["action_nan"]) == 5 and int(final["metrics"]["action_clipped"]) == 3
     ee = np.asarray(traj["ee_pos"])
     assert np.abs(ee[45] - target[:3]).max() < 0.005  # the NaN steps held the previous target
     assert ee[63, 2] < env.action_high[2] + 0.01  # the clipped target stayed in the box
     assert np.linalg.norm(ee[-1] - target[:3]) < 0.005  # the controller reached the target
     # no press and the time limit ran out: failed at stage 0
-    assert bool(final.failed) and int(final.stage) == 0 and int(final.event_count) == 0
+    assert bool(final["failed"]) and int(final["stage"]) == 0 and int(final["event_count"]) == 0

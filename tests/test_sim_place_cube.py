@@ -1,7 +1,8 @@
 """The place-cube task: the detector on hand-set states, physical grasping, the rules, the marks.
 
-The expert's success and the MA² window are checked for every task in ``test_sim_tasks``. Here one
-compiled single-env rollout without images runs scripted (unjittered) action sequences.
+The expert's success and the MA² window are checked for every task in ``test_sim_tasks``. Here
+scripted (unjittered) action sequences run through the expert episodes' own compiled rollout
+(``demos.recorded_rollout``, shared with ``test_sim_tasks`` through the persistent cache).
 """
 
 import jax
@@ -34,7 +35,14 @@ def start(reset):
 
 @pytest.fixture(scope="module")
 def rollout(env):
-    return jax.jit(lambda state, actions: demos.rollout(env, state, actions, render=False))
+    """(state, actions (max_steps, 4)) -> the final state: ``state`` with the rollout's final
+    positions, velocities, events and flags (the rollout returns those, not MJX's whole data)."""
+    def run(state, actions):
+        final, _ = jax.device_get(demos.recorded_rollout(env, state, actions))
+        flags = {k: final[k] for k in ("success", "failed", "stage", "events", "event_count", "t", "metrics")}
+        return state.replace(data=state.data.replace(qpos=final["qpos"], qvel=final["qvel"]), **flags)
+
+    return run
 
 
 @pytest.fixture(scope="module")
@@ -120,8 +128,7 @@ def _run(env, start, rollout, *moves):
     for p, s in moves:
         points += p
         seconds += s
-    final, _ = rollout(start, _script(env, points, seconds))
-    return jax.device_get(final)
+    return rollout(start, _script(env, points, seconds))
 
 
 def test_a_closed_gripper_carries_the_cube_by_friction_and_an_open_one_does_not(env, start, rollout):

@@ -62,7 +62,7 @@ def outcome(state: State) -> dict:
 
 
 def episode_reset_key(rng: jax.Array) -> jax.Array:
-    """The key ``expert_episode(env, rng)`` resets the env with (the other half plans)."""
+    """The key an expert episode of ``rng`` resets the env with (the other half plans)."""
     return jax.random.split(rng)[0]
 
 
@@ -73,29 +73,55 @@ def expert_start(env: Env, rng: jax.Array) -> tuple[State, expert.Plan]:
     return state, env.expert_plan(state, jax.random.split(rng)[1])
 
 
-def expert_episode(env: Env, rng: jax.Array, render: bool = True):
-    """One scripted episode of ``env.max_steps`` steps: ``(outcome, trajectory, plan, camera)``.
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def recorded_rollout(env: Env, state: State, actions: jax.Array, render: bool = True):
+    """``rollout`` of ``actions`` (T, 4) from ``state``, compiled: ``(outcome(final), trajectory)``.
 
-    ``outcome`` is ``outcome(final state)``; ``camera`` is the global camera at reset (it is fixed
-    in the world).
+    One program per (env, T, render), the largest of collection: the expert's episodes run it
+    with their plan's actions, and any scripted action sequence of the same length (a test of a
+    task's rules) runs the same program, which the persistent compilation cache compiles once.
     """
+    final, trajectory = rollout(env, state, actions, render)
+    return outcome(final), trajectory
+
+
+def _expert_setup(env: Env, rng: jax.Array):
+    """Episode ``rng``'s reset state, the expert's plan, its ``env.max_steps`` actions and the
+    global camera at reset (it is fixed in the world)."""
     state, plan = expert_start(env, rng)
-    final, trajectory = rollout(env, state, plan_actions(plan, env.max_steps), render)
-    return outcome(final), trajectory, plan, env.camera(state, "global")
+    return state, plan, plan_actions(plan, env.max_steps), env.camera(state, "global")
 
 
-@functools.partial(jax.jit, static_argnums=(0, 2))
+_expert_setup_one = jax.jit(_expert_setup, static_argnums=0)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _expert_setups(env: Env, keys: jax.Array):
+    return jax.vmap(lambda rng: _expert_setup(env, rng))(keys)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def _recorded_rollouts(env: Env, states: State, actions: jax.Array, render: bool):
+    return jax.vmap(lambda s, a: recorded_rollout(env, s, a, render))(states, actions)
+
+
 def expert_episodes(env: Env, keys: jax.Array, render: bool = True):
-    """``expert_episode`` of each key of ``keys`` (B, 2), vmapped in one compiled call; every
-    output has a leading axis B. A batch of one runs the single env (XLA:CPU runs MJX's batched
-    kernels slower than a single env's, even for one env; see ``default_batch_size``).
+    """The scripted episodes of ``keys`` (B, 2), each of ``env.max_steps`` steps:
+    ``(outcome, trajectory, plan, camera)``, every output with a leading axis B.
 
-    One program per (env, B, render) that collection and tests share: equal task configurations
-    give identical XLA programs, so the persistent compilation cache compiles it once per machine.
+    ``outcome`` is ``outcome(final state)``; ``camera`` is the global camera at reset. Two
+    compiled programs per (env, B, render), which collection and tests share through the
+    persistent cache: the resets and plans, and the rollouts (``recorded_rollout``, vmapped for
+    B > 1). A batch of one runs the single env (XLA:CPU runs MJX's batched kernels slower than a
+    single env's, even for one env; see ``default_batch_size``).
     """
     if keys.shape[0] == 1:
-        return jax.tree.map(lambda x: x[None], expert_episode(env, keys[0], render))
-    return jax.vmap(lambda rng: expert_episode(env, rng, render))(keys)
+        state, plan, actions, camera = _expert_setup_one(env, keys[0])
+        final, trajectory = recorded_rollout(env, state, actions, render)
+        return jax.tree.map(lambda x: x[None], (final, trajectory, plan, camera))
+    states, plans, actions, cameras = _expert_setups(env, keys)
+    finals, trajectories = _recorded_rollouts(env, states, actions, render)
+    return finals, trajectories, plans, cameras
 
 
 def default_batch_size() -> int:
