@@ -39,8 +39,8 @@ def rollout(env):
     positions, velocities, events and flags (the rollout returns those, not MJX's whole data)."""
     def run(state, actions):
         final, _ = jax.device_get(demos.recorded_rollout(env, state, actions))
-        flags = {k: final[k] for k in ("success", "failed", "stage", "events", "event_count", "t", "metrics")}
-        return state.replace(data=state.data.replace(qpos=final["qpos"], qvel=final["qvel"]), **flags)
+        qpos, qvel = final.pop("qpos"), final.pop("qvel")
+        return state.replace(data=state.data.replace(qpos=qpos, qvel=qvel), **final)
 
     return run
 

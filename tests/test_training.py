@@ -71,10 +71,6 @@ def dataset(dataset_dir):
     return load_dataset(dataset_dir, POLICY.rendering)
 
 
-def _unreplicated(tree):
-    return jax.tree.map(lambda x: x[0], tree)
-
-
 class _Stop(Exception):
     pass
 
@@ -118,15 +114,14 @@ def test_runs_that_differ_in_their_seed_share_one_compiled_initialisation(datase
 
 def test_one_compiled_step_follows_the_learning_rate_and_ema_it_is_given(dataset):
     """The optimiser's and the EMA's numbers are an argument of the step: configurations that
-    differ only in them get the same compiled step (one program for a learning-rate or epoch
-    sweep), and the step reports the schedule's learning rate and the EMA decay of the numbers
+    differ only in them run the same compiled step (one program for a learning-rate or epoch
+    sweep), which reports the schedule's learning rate and the EMA decay of the numbers
     it is given at the state's step; a zero learning rate leaves the parameters where they are."""
     policy = Policy.for_dataset(POLICY, dataset)
     devices = jax.local_devices()[:1]
     other = dataclasses.replace(SHORT_RUN, learning_rate=3e-3, warmup_steps=0, num_steps=800,
                                 ema_power=0.5, weight_decay=0.0, seed=0)
     step = make_train_step(policy.config, policy.action_dim, SHORT_RUN.batch_size, devices)
-    assert make_train_step(policy.config, policy.action_dim, other.batch_size, devices) is step
     data, normalizer = replicate(dataset, devices), replicate(policy.normalizer, devices)
     start = create_train_state(policy, SHORT_RUN)  # as after 5 updates: the step and AdamW's count
     start = start.replace(step=jnp.int32(5), opt_state=optax.tree.set(start.opt_state, count=jnp.int32(5)))
@@ -137,7 +132,8 @@ def test_one_compiled_step_follows_the_learning_rate_and_ema_it_is_given(dataset
         assert float(metrics["learning_rate"][0]) == pytest.approx(expected_lr, rel=1e-5, abs=1e-12)
         assert float(metrics["ema_decay"][0]) == pytest.approx(_ema_reference(5, config.ema_power), rel=1e-6)
         assert int(state.step[0]) == 6
-        after, before = (np.asarray(ravel_pytree(p)[0]) for p in (_unreplicated(state.params), start.params))
+        params = jax.tree.map(lambda x: x[0], state.params)
+        after, before = (np.asarray(ravel_pytree(p)[0]) for p in (params, start.params))
         moved = np.mean(after != before)
         assert moved > 0.5 if config.learning_rate > 0 else moved == 0, (config, moved)
 

@@ -8,7 +8,8 @@ from tfdp_jax.training.checkpoint import (RunFolderError, checkpoint_manager, lo
 from tfdp_jax.training.config import TrainConfig
 from tfdp_jax.training.ema import ema_decay, ema_update
 from tfdp_jax.training.loop import CheckpointWriteError, NonFiniteLossError, train
-from tfdp_jax.training.state import Hyperparameters, TrainState, create_train_state, learning_rate_schedule, make_optimizer
+from tfdp_jax.training.state import (Hyperparameters, TrainState, create_train_state,
+                                     learning_rate_schedule, make_optimizer)
 from tfdp_jax.training.step import example_keys, make_train_step, replicate
 
 __all__ = [

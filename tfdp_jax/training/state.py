@@ -41,9 +41,7 @@ class Hyperparameters:
     step, not constants inside it, so runs that differ only in them (a learning-rate or epoch
     sweep, another seed) share one XLA program and the persistent cache's entry.
 
-    The fields are ``TrainConfig``'s of the same names (float32, the step counts int32):
-    learning_rate, adam_b1, adam_b2, adam_eps, weight_decay, warmup_steps, num_steps, ema_power,
-    ema_max_decay, ema_inv_gamma, ema_min_decay, ema_update_after_step.
+    Each field is the ``TrainConfig`` field of the same name (float32; int32 for step counts).
     """
 
     learning_rate: jax.Array
