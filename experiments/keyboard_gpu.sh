@@ -23,6 +23,10 @@
 #       give the success within 180 from the same rollouts), into
 #       runs/keyboard_gpu_<variant>_b<BATCH>_<EPOCHS>ep. A run folder that exists is resumed, so
 #       a run cut off by `timeout -s INT` (which checkpoints it) goes on in the next job.
+#   bash experiments/keyboard_gpu.sh parallel UNTIL 'EPOCHS VARIANT BATCH LIMIT' ...
+#       several `long` runs side by side on the one GPU, each logged to runs/long_<spec>.log and
+#       interrupted (so checkpointed, to be resumed by the same call later) at the Unix time UNTIL.
+#       The demonstrations must be collected first (two runs would collect them at once).
 set -uo pipefail
 mode=$1
 if [ "$mode" = long ]; then
@@ -35,6 +39,14 @@ if [ "$mode" = long ]; then
   exec python -m experiments.train --task keyboard --preset gpu --variant "$variant" --epochs "$epochs" \
     --batch-size "$batch" ${curve:+--eval-epochs "$curve"} --eval-seeds 0-23 --eval-max-steps "$limit" \
     --checkpoint-every 1000000 --out "$run" $resume
+fi
+if [ "$mode" = parallel ]; then
+  until=$2; shift 2
+  for spec in "$@"; do
+    timeout -s INT $((until - $(date +%s))) bash "$0" long $spec > "runs/long_${spec// /_}.log" 2>&1 &
+  done
+  wait
+  exit
 fi
 crop=$2 floor=$3
 common="--task keyboard --image-size 128 --batch-size 256 --learning-rate 3e-4 --epochs 150
@@ -80,6 +92,6 @@ case $mode in
         > "runs/paper_$variant.log" 2>&1 &
     done
     ;;
-  *) echo "usage: $0 recipe|grid|variants CROP FLOOR [VARIANTS] | long EPOCHS [VARIANT [BATCH [LIMIT]]]" >&2; exit 2 ;;
+  *) echo "usage: $0 recipe|grid|variants CROP FLOOR [VARIANTS] | long EPOCHS [VARIANT [BATCH [LIMIT]]] | parallel UNTIL SPEC..." >&2; exit 2 ;;
 esac
 wait
