@@ -50,6 +50,20 @@ def with_sampler(policy, sampler: str | None, steps: int | None):
     return policy.replace(config=dataclasses.replace(config, sampler=sampler, num_inference_steps=steps))
 
 
+def with_action_steps(policy, n_action_steps: int | None):
+    """The policy executing ``n_action_steps`` actions of each predicted chunk (``None``: as
+    trained): at most ``prediction_horizon - obs_steps + 1``, which the trained network predicts."""
+    if n_action_steps is None:
+        return policy
+    config = policy.config
+    most = config.prediction_horizon - config.obs_steps + 1
+    if not isinstance(n_action_steps, int) or not 1 <= n_action_steps <= most:
+        raise ValueError(f"n_action_steps must be an int in 1-{most} (the network predicts "
+                         f"{config.prediction_horizon} steps from {config.obs_steps} observations), "
+                         f"got {n_action_steps!r}")
+    return policy.replace(config=dataclasses.replace(config, n_action_steps=n_action_steps))
+
+
 class PolicyEvaluator:
     """Closed-loop evaluation of one policy configuration on fixed seeds, compiled once.
 
@@ -107,7 +121,8 @@ class PolicyEvaluator:
         config = self.policy.config
         results = summary(rollouts, self.env, task=self.task, variant=config.variant,
                           sampler=config.sampler, sampler_steps=self.policy.sampler.num_inference_steps)
-        results.update(provenance, sampler_rng_seed=self.sampler_rng_seed, files={})
+        results.update(provenance, n_action_steps=config.n_action_steps,
+                       sampler_rng_seed=self.sampler_rng_seed, files={})
         os.makedirs(out_dir, exist_ok=True)
         results["files"]["results"] = os.path.join(out_dir, RESULTS)
         results["files"]["paths"] = write_paths(rollouts, os.path.join(out_dir, PATHS))
@@ -168,14 +183,16 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
                    steps: int | None = None, out_dir: str | None = None, video: bool = False,
                    progress: Callable[[str], None] | None = None, *, task: str | None = None,
                    max_steps: int | None = None, sampler_rng_seed: int = 0,
-                   show_bar: bool = False, demos: str | None = None, disturbance: int = 0) -> dict:
+                   show_bar: bool = False, demos: str | None = None, disturbance: int = 0,
+                   n_action_steps: int | None = None) -> dict:
     """Evaluates the latest checkpoint of a run folder on ``seeds``; returns the results dict.
 
     Args:
       checkpoint_dir: a training run's folder (``tfdp_jax.training.checkpoint``).
       seeds: the evaluation episodes.
       sampler, steps: override the trained sampler / its number of sampling steps.
-      out_dir: where the files go (default: ``<checkpoint_dir>/eval_<sampler>[_<steps>]``).
+      out_dir: where the files go (default:
+        ``<checkpoint_dir>/eval_<sampler>[_<steps>][_act<n_action_steps>]``).
       video: also write a GIF of the first seed with its trace views.
       progress: called with a short message before and after each phase.
       task: the sim task (a name of ``tfdp_jax.sim.TASKS``; default: the one the run recorded
@@ -187,6 +204,7 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
         demonstration ``seeds[i]`` (``demo_reset_keys``), e.g. to check that a policy reproduces
         its own training demonstrations.
       disturbance: the visual disturbance level of the scenes (``tfdp_jax.sim.disturbance``).
+      n_action_steps: actions executed per predicted chunk (default: the trained setting).
 
     Returns:
       ``tfdp_jax.eval.summary`` plus checkpoint, checkpoint_step (and demos) and the files written.
@@ -207,9 +225,10 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
     report = progress or (lambda message: None)
     report(f"loading {checkpoint_dir}")
     policy, params, checkpoint_step = load_trained_policy(checkpoint_dir, report=report)
-    policy = with_sampler(policy, sampler, steps)
+    policy = with_action_steps(with_sampler(policy, sampler, steps), n_action_steps)
     out_dir = out_dir or os.path.join(
-        checkpoint_dir, f"eval_{policy.config.sampler}" + (f"_{steps}" if steps else ""))
+        checkpoint_dir, f"eval_{policy.config.sampler}" + (f"_{steps}" if steps else "")
+        + (f"_act{n_action_steps}" if n_action_steps else ""))
     with run_lock(out_dir):
         evaluator = PolicyEvaluator(policy, seeds, task=task, max_steps=max_steps,
                                     sampler_rng_seed=sampler_rng_seed, video=video, progress=report,
@@ -236,6 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--sample-steps", type=int, default=None,
                         help="sampling steps (default: the sampler's: all K diffusion steps for "
                              "ddpm, 10 for ddim and flow)")
+    parser.add_argument("--n-action-steps", type=int, default=None,
+                        help="actions executed per predicted chunk (default: the trained setting)")
     parser.add_argument("--task", default=None, choices=sorted(TASKS),
                         help="default: the run's own (training_data.json), else keyboard")
     parser.add_argument("--max-steps", type=int, default=None, help="episode length (default: the task's)")
@@ -283,7 +304,8 @@ def main(argv=None) -> int:
                               progress=lambda message: print(message, file=sys.stderr, flush=True),
                               task=args.task, max_steps=args.max_steps,
                               sampler_rng_seed=args.sampler_seed, show_bar=sys.stderr.isatty(),
-                              demos=args.demos, disturbance=args.disturbance)
+                              demos=args.demos, disturbance=args.disturbance,
+                              n_action_steps=args.n_action_steps)
 
     code, results = exit_code(evaluation, "the evaluation stopped before its results; nothing was written")
     if code == 0:

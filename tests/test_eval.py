@@ -18,7 +18,7 @@ import pytest
 from flax import struct
 
 from experiments.cli import parse_seeds
-from experiments.evaluate import summary_line, with_sampler
+from experiments.evaluate import summary_line, with_action_steps, with_sampler
 from tfdp_jax.eval import (Rollouts, compile_evaluation, episode_keys, failure_of, make_rollout,
                            plot_trajectories, summary, trace_view_frames, write_video)
 from tfdp_jax.policy import SMOKE, Normalizer, Policy, Runner
@@ -271,6 +271,18 @@ def test_seed_parsing_and_sampler_override(runner):
     assert ddim.sampler.num_inference_steps == 5 and ddim.config.variant == runner.policy.config.variant
     with pytest.raises(ValueError, match="flow"):
         with_sampler(runner.policy, "flow", None)
+
+
+def test_the_action_steps_override_keeps_the_network_and_rejects_a_longer_horizon(runner):
+    config = runner.policy.config
+    executed = config.prediction_horizon - config.obs_steps + 1  # the most one chunk holds
+    longest = with_action_steps(runner.policy, executed)
+    assert longest.config.n_action_steps == executed
+    assert longest.config.prediction_horizon == config.prediction_horizon
+    assert with_action_steps(runner.policy, None) is runner.policy
+    for bad in (0, executed + 1):
+        with pytest.raises(ValueError, match=f"1-{executed} .*predicts {config.prediction_horizon}"):
+            with_action_steps(runner.policy, bad)
 
 
 def test_the_cli_evaluates_a_checkpoint_and_writes_consistent_results(tmp_path, runner, capsys):
