@@ -12,7 +12,10 @@ demonstration, ``tfdp_jax.eval.stages``) and overall, beside two baselines:
 
 On the training data itself (the default ``--data``) the nearest-window baselines leave each
 window's own episode out. The grip error is reported apart when the demonstrated grip varies.
-Prints the table and writes everything (per stage and per window) to ``--json``.
+``--denoising-steps 0,10,20,49`` adds the one-step denoising error at those diffusion steps
+(``tfdp_jax.eval.denoising``: the epsilon error and the executed slice's x0 error in cm), with the
+centre crop of inference and, where the policy crops, training's random crop. Prints the tables
+and writes everything (per stage and per window) to ``--json``.
 """
 
 from __future__ import annotations
@@ -53,6 +56,15 @@ def parse_episodes(text: str | None, num_episodes: int, flag: str = "--episodes"
     return episodes
 
 
+def parse_steps(text: str) -> list[int]:
+    """'0,10,20,49' -> [0, 10, 20, 49], for ``--denoising-steps`` (a list, never a count)."""
+    try:
+        return [int(part) for part in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--denoising-steps must be diffusion steps separated by commas, "
+                         f"e.g. '0,10,20,49', got {text!r}") from None
+
+
 def stage_labels(task: str | None, episodes: list[tuple[int, np.ndarray]],
                  warn) -> tuple[tuple[str, ...], list[np.ndarray]]:
     """(stage names, int[T_e] labels per episode) from the task's segmentation, if it has one.
@@ -85,7 +97,8 @@ def run_open_loop(checkpoint_dir: str, data_dir: str | None = None, episodes: st
                   sampler: str | None = None, steps: int | None = None,
                   train_data_dir: str | None = None, time_weight: float = DEFAULT_TIME_WEIGHT,
                   batch_size: int = 64, sampler_rng_seed: int = 0, warn=None,
-                  show_bar: bool = False, checkpoint_step: int | None = None) -> dict:
+                  show_bar: bool = False, checkpoint_step: int | None = None,
+                  denoising_steps: list[int] | None = None) -> dict:
     """The diagnostic's results dict (see ``build_parser`` for the arguments' meaning).
 
     Raises:
@@ -93,7 +106,7 @@ def run_open_loop(checkpoint_dir: str, data_dir: str | None = None, episodes: st
     """
     from tfdp_jax.data import load_dataset, read_meta
     from tfdp_jax.data.episode import episode_paths
-    from tfdp_jax.eval import (Trajectories, device_description, executed_frames, grip_error,
+    from tfdp_jax.eval import (Trajectories, denoising_errors, device_description, executed_frames, grip_error,
                                nearest_window_actions, position_error, predict_windows,
                                read_trajectories, summarize)
     from tfdp_jax.training import load_trained_policy, read_run_files, recorded_training_data
@@ -171,6 +184,19 @@ def run_open_loop(checkpoint_dir: str, data_dir: str | None = None, episodes: st
         grip = summarize({POLICY: grip_error(predicted, target),
                           **{k: None if v is None else grip_error(v, target) for k, v in nn.items()}},
                          labels, names, scale=1.0)
+    denoising = None
+    if denoising_steps:
+        denoising = {}
+        for crop, random_crop_images in (("centre", False), ("training", True)):
+            if random_crop_images and cfg.crop_fraction == 1.0:
+                denoising[crop] = None  # no crop: the same images as the centre "crop"
+                continue
+            mse, x0 = denoising_errors(policy, params, dataset, frames, denoising_steps,
+                                       jax.random.PRNGKey(sampler_rng_seed), batch_size=batch_size,
+                                       random_crop_images=random_crop_images)
+            denoising[crop] = [{"step": int(k), "epsilon_mse": float(mse[:, i].mean()),
+                                "x0_cm": float(100 * position_error(x0[:, i], target).mean())}
+                               for i, k in enumerate(denoising_steps)]
     paths = episode_paths(data_dir)
     starts = np.asarray(dataset.episode_start)[frames]
     episode_of = {int(bounds[e][0]): e for e in chosen}
@@ -183,6 +209,7 @@ def run_open_loop(checkpoint_dir: str, data_dir: str | None = None, episodes: st
         "time_weight_m_per_step": time_weight,
         "episodes": [{"index": e, "file": os.path.basename(paths[e])} for e in chosen],
         "stages": list(names), "position_cm": summarize(errors, labels, names), "grip": grip,
+        "denoising": denoising,
         "predict_seconds": seconds, "device": device_description(),
         "windows": [{"episode": episode_of[int(s)], "frame": int(t - s),
                      "stage": names[l] if l >= 0 else None,
@@ -208,6 +235,14 @@ def format_table(results: dict) -> str:
         grip = results["grip"]["overall"]
         lines.append("grip |error| overall: " + ", ".join(
             f"{m} {grip[m]['mean']:.3f}" for m in (POLICY, NN, NN_TIME) if grip[m] is not None))
+    if results["denoising"] is not None:
+        crops = {crop: rows for crop, rows in results["denoising"].items() if rows is not None}
+        lines.append("one-step denoising error by diffusion step (epsilon MSE, x0 of the executed "
+                     "slice in cm), by crop: " + ", ".join(crops))
+        lines.append(f"{'step':>6}" + "".join(f"{crop + ' eps':>16}{crop + ' x0':>14}" for crop in crops))
+        for i, row in enumerate(next(iter(crops.values()))):
+            lines.append(f"{row['step']:>6}" + "".join(
+                f"{rows[i]['epsilon_mse']:>16.4f}{rows[i]['x0_cm']:>14.2f}" for rows in crops.values()))
     return "\n".join(lines)
 
 
@@ -231,6 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--sampler-seed", type=int, default=0)
     parser.add_argument("--checkpoint-step", type=int, default=None,
                         help="which of the run's checkpoints (default: the latest)")
+    parser.add_argument("--denoising-steps", default=None,
+                        help="also the one-step denoising error at these diffusion steps, e.g. "
+                        "'0,10,20,49' (ddpm and ddim policies)")
     parser.add_argument("--json", default=None, help="output file (default: CHECKPOINT/open_loop.json)")
     return parser
 
@@ -243,10 +281,12 @@ def main(argv=None) -> int:
         print(f"warning: {message}", file=sys.stderr, flush=True)
 
     try:
+        denoising_steps = parse_steps(args.denoising_steps) if args.denoising_steps else None
         results = run_open_loop(args.checkpoint, args.data, args.episodes, args.sampler,
                                 args.sample_steps, args.train_data, args.time_weight,
                                 args.batch_size, args.sampler_seed, warn=warn, show_bar=True,
-                                checkpoint_step=args.checkpoint_step)
+                                checkpoint_step=args.checkpoint_step,
+                                denoising_steps=denoising_steps)
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -4,7 +4,9 @@ References: synthetic keyboard trajectories whose stages are known by constructi
 linear, and minimum-jerk with jittered timing like the expert's); a stand-in policy that returns
 the demonstration's own executed actions plus a known offset (so its error is the offset's norm);
 the hold and nearest-window baselines recomputed with NumPy loops; a direct ``predict_action``
-call on a window indexed by hand.
+call on a window indexed by hand; for the denoising error, an epsilon network that knows the
+demonstration's chunk up to a known offset (its x0 error is the offset, its epsilon error
+abar / (1 - abar) times the offset's normalised square).
 """
 
 import dataclasses
@@ -20,6 +22,7 @@ from flax import struct
 from experiments.open_loop import main as open_loop_main
 from tfdp_jax.data import load_dataset
 from tfdp_jax.data.synthetic import write_synthetic_dataset
+from tfdp_jax.eval.denoising import denoising_errors
 from tfdp_jax.eval.nearest import nearest_window_actions, trajectories_of
 from tfdp_jax.eval.open_loop import executed_frames, grip_error, position_error, predict_windows, summarize
 from tfdp_jax.eval.stages import KEYBOARD_STAGES, StageError, keyboard_stages
@@ -206,6 +209,77 @@ def _nearest_numpy(query_data, frames, train_data, n_obs, n_action, exclude_own)
     return np.array(out)
 
 
+@struct.dataclass
+class NoisedChunkOracle:
+    """An epsilon network that knows the demonstration: its condition is the window's own action
+    chunk plus ``offset`` (world units; the window found from its last ee_pos), normalised, plus
+    1e3 x any deviation of its images from the centre crop cut in NumPy, and it returns the
+    epsilon that maps x_k back onto that chunk. So x0_hat = chunk + offset at every k."""
+
+    ee_pos: jax.Array
+    action: jax.Array
+    start: jax.Array
+    end: jax.Array
+    centre_crops: dict
+    normalizer: object
+    sampler: object
+    offset: jax.Array
+    config: object = struct.field(pytree_node=False)
+
+    def condition(self, params, window):
+        cfg = self.config
+        t = jnp.argmin(jnp.linalg.norm(self.ee_pos - window["ee_pos"][0, -1], axis=1))
+        observed = jnp.maximum(t - cfg.obs_steps + 1 + jnp.arange(cfg.obs_steps), self.start[t])
+        deviation = sum(jnp.abs(self.centre_crops[s][observed].astype(jnp.float32)
+                                - window[s][0].astype(jnp.float32)).sum() for s in cfg.streams)
+        chunk = jnp.clip(t - cfg.obs_steps + 1 + jnp.arange(cfg.prediction_horizon), self.start[t],
+                         self.end[t] - 1)
+        x0 = self.normalizer.normalize_action(self.action[chunk] + self.offset) + 1e3 * deviation
+        return x0[None]
+
+    def denoiser(self, params, conditioning):
+        def denoise(x_k, k):
+            abar = self.sampler.schedule.alphas_cumprod[k][:, None, None]
+            return (x_k - jnp.sqrt(abar) * conditioning) / jnp.sqrt(1.0 - abar)
+        return denoise
+
+
+def test_the_denoising_error_of_a_network_off_by_a_known_offset(dataset):
+    config = CONFIG  # crop 0.9: the centre crop differs from the full image
+    policy = Policy.for_dataset(config, dataset)
+    h, w = config.crop_size
+    top, left = (config.image_size - h) // 2, (config.image_size - w) // 2
+    centre = {s: jnp.asarray(np.asarray(dataset.images[s])[:, top:top + h, left:left + w])
+              for s in config.streams}
+    offset = np.array([0.02, 0.0, -0.015, 0.1], np.float32)
+    oracle = NoisedChunkOracle(dataset.ee_pos, dataset.action, dataset.episode_start,
+                               dataset.episode_end, centre, policy.normalizer, policy.sampler,
+                               jnp.asarray(offset), config)
+    frames = np.arange(dataset.num_frames)
+    steps = [0, 7, config.num_train_steps - 1]
+    mse, x0 = denoising_errors(oracle, None, dataset, frames, steps, jax.random.PRNGKey(3), batch_size=5)
+    target = np.asarray(dataset.action)[executed_frames(dataset, frames, config.obs_steps,
+                                                        config.prediction_horizon, config.n_action_steps)]
+    assert mse.shape == (len(frames), 3) and x0.shape == target.shape[:1] + (3,) + target.shape[1:]
+    for i in range(len(steps)):
+        np.testing.assert_allclose(position_error(x0[:, i], target), 0.025, atol=2e-5)
+    # eps_hat - eps = -sqrt(abar / (1 - abar)) * (the offset, normalised: 2 offset / (high - low))
+    low, high = np.asarray(policy.normalizer.action_low), np.asarray(policy.normalizer.action_high)
+    offset_normalised = 2 * offset / (high - low)
+    abar = np.asarray(policy.sampler.schedule.alphas_cumprod, np.float64)[steps]
+    np.testing.assert_allclose(mse, np.broadcast_to(abar / (1 - abar) * np.mean(offset_normalised ** 2),
+                                                    mse.shape), rtol=2e-3)
+    # training's random crops are not the centre ones: the deviation reaches the estimate
+    _, x0_random = denoising_errors(oracle, None, dataset, frames, steps[:1], jax.random.PRNGKey(3),
+                                    random_crop_images=True, batch_size=5)
+    assert position_error(x0_random[:, 0], target).max() > 1.0
+    with pytest.raises(ValueError, match=f"0-{config.num_train_steps - 1}"):
+        denoising_errors(oracle, None, dataset, frames, [config.num_train_steps], jax.random.PRNGKey(0))
+    flow = Policy.for_dataset(dataclasses.replace(config, sampler="flow"), dataset)
+    with pytest.raises(ValueError, match="epsilon"):
+        denoising_errors(flow, None, dataset, frames, [0], jax.random.PRNGKey(0))
+
+
 def test_nearest_window_baseline_equals_a_brute_force_search(dataset):
     cfg = CONFIG
     window = (cfg.obs_steps, cfg.prediction_horizon, cfg.n_action_steps)
@@ -256,7 +330,7 @@ def test_the_cli_reports_the_hold_and_nearest_baselines_on_the_training_data(run
     record_training_data(run, data_dir)
     out = tmp_path / "open_loop.json"
     assert open_loop_main(["--checkpoint", run, "--episodes", "0,2", "--batch-size", "3",
-                           "--json", str(out)]) == 0
+                           "--denoising-steps", "0,9", "--json", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "overall" in printed and "hold" in printed
     results = json.loads(out.read_text())
@@ -277,6 +351,10 @@ def test_the_cli_reports_the_hold_and_nearest_baselines_on_the_training_data(run
     assert results["position_cm"]["overall"]["hold"]["mean"] == pytest.approx(np.mean(hold), rel=1e-5)
     assert results["grip"] is not None  # the synthetic grip closes half-way
     assert all(np.isfinite(w["policy_cm"]) for w in results["windows"])
+    for crop in ("centre", "training"):  # the smoke preset crops, so both are measured
+        assert [row["step"] for row in results["denoising"][crop]] == [0, 9]
+        assert all(np.isfinite(row["x0_cm"]) and row["epsilon_mse"] > 0 for row in results["denoising"][crop])
+    assert "one-step denoising error" in printed
 
 
 def test_the_cli_rejects_data_of_another_image_size(run_dir, tmp_path, capsys):

@@ -91,7 +91,9 @@ class Policy:
         return self.network.apply({"params": params}, self.encode(params, obs),
                                   method=PolicyNetwork.condition)
 
-    def _denoise_fn(self, params, conditioning):
+    def denoiser(self, params, conditioning):
+        """The network as the samplers call it: ``(x_t (B, H, A), t (B,) int32) -> (B, H, A)``
+        (epsilon, or the velocity for flow) under the FiLM terms ``conditioning`` (B, Σ 2 C_i)."""
         def denoise(x_t, t):
             return self.network.apply({"params": params}, x_t, t, conditioning, method=PolicyNetwork.denoise)
         return denoise
@@ -113,7 +115,7 @@ class Policy:
         sampler = self.sampler
 
         def one(key, x0_i, conditioning_i):
-            return sampler.loss(self._denoise_fn(params, conditioning_i[None]), key, x0_i[None])
+            return sampler.loss(self.denoiser(params, conditioning_i[None]), key, x0_i[None])
 
         return jax.vmap(one)(keys, x0, conditioning)
 
@@ -133,7 +135,7 @@ class Policy:
         crops = {s: center_crop(obs[s], *cfg.crop_size)[None] for s in cfg.streams}
         crops["ee_pos"] = obs["ee_pos"][None]
         conditioning = self.condition(params, crops)
-        x0 = self.sampler.sample(self._denoise_fn(params, conditioning), rng,
+        x0 = self.sampler.sample(self.denoiser(params, conditioning), rng,
                                  (1, cfg.prediction_horizon, self.action_dim))
         actions = self.normalizer.unnormalize_action(x0[0])
         first = cfg.obs_steps - 1
