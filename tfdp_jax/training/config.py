@@ -88,7 +88,7 @@ QUICK = TrainConfig(batch_size=8, num_steps=3000, warmup_steps=100, learning_rat
 are in ``benchmarks/RESULTS.md``, how its length and learning rate were chosen in
 ``experiments/RESULTS.md``)."""
 
-GPU = TrainConfig(batch_size=256, learning_rate=3e-4, epochs=150.0, log_every=50)
-"""The paper's 150 epochs at batch 256 and 3e-4 (the paper's 500 warm-up steps, cosine decay), for
-the paper's networks on one GPU: with the 'gpu' policy preset, the first recipe measured to solve
-the keyboard task (success and training time: ``experiments/RESULTS.md``)."""
+GPU = TrainConfig(batch_size=256, learning_rate=3e-4, epochs=200.0, log_every=50)
+"""200 epochs at batch 256 and 3e-4 (the paper's 500 warm-up steps, cosine decay; the paper trains
+150 epochs) for the paper's networks on one GPU: with the 'gpu' policy preset, the recipe measured
+to solve the keyboard task (success and training time: ``experiments/RESULTS.md``)."""
