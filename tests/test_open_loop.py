@@ -261,18 +261,25 @@ def test_the_denoising_error_of_a_network_off_by_a_known_offset(dataset):
     target = np.asarray(dataset.action)[executed_frames(dataset, frames, config.obs_steps,
                                                         config.prediction_horizon, config.n_action_steps)]
     assert mse.shape == (len(frames), 3) and x0.shape == target.shape[:1] + (3,) + target.shape[1:]
-    for i in range(len(steps)):
-        np.testing.assert_allclose(position_error(x0[:, i], target), 0.025, atol=2e-5)
-    # eps_hat - eps = -sqrt(abar / (1 - abar)) * (the offset, normalised: 2 offset / (high - low))
+    # x0_hat is the chunk + offset, clipped to the normaliser's range as the sampler clips
     low, high = np.asarray(policy.normalizer.action_low), np.asarray(policy.normalizer.action_high)
+    assert config.clip_sample
+    expected = np.clip(target + offset, low, high)
+    for i in range(len(steps)):  # float32: x_k / sqrt(abar_k) with abar_(K-1) ~ 6e-6 costs ~0.03 mm
+        np.testing.assert_allclose(x0[:, i], expected, atol=1e-4)
+    unclipped = (expected == target + offset).all(axis=(1, 2))
+    assert unclipped.any() and not unclipped.all()  # both cases are covered
+    np.testing.assert_allclose(position_error(x0[unclipped, 1], target[unclipped]), 0.025, atol=2e-5)
+    # eps_hat - eps = -sqrt(abar / (1 - abar)) * (the offset, normalised: 2 offset / (high - low))
     offset_normalised = 2 * offset / (high - low)
     abar = np.asarray(policy.sampler.schedule.alphas_cumprod, np.float64)[steps]
     np.testing.assert_allclose(mse, np.broadcast_to(abar / (1 - abar) * np.mean(offset_normalised ** 2),
                                                     mse.shape), rtol=2e-3)
-    # training's random crops are not the centre ones: the deviation reaches the estimate
+    # training's random crops are not the centre ones: the deviation pins every estimate at the
+    # top of the range
     _, x0_random = denoising_errors(oracle, None, dataset, frames, steps[:1], jax.random.PRNGKey(3),
                                     random_crop_images=True, batch_size=5)
-    assert position_error(x0_random[:, 0], target).max() > 1.0
+    np.testing.assert_allclose(x0_random[:, 0], np.broadcast_to(high, x0_random[:, 0].shape), rtol=1e-6)
     with pytest.raises(ValueError, match=f"0-{config.num_train_steps - 1}"):
         denoising_errors(oracle, None, dataset, frames, [config.num_train_steps], jax.random.PRNGKey(0))
     flow = Policy.for_dataset(dataclasses.replace(config, sampler="flow"), dataset)

@@ -7,7 +7,8 @@ k of the K training steps:
 
     x_k     = sqrt(abar_k) x0 + sqrt(1 - abar_k) eps,      eps ~ N(0, I)
     eps_hat = network(o, x_k, k)
-    x0_hat  = (x_k - sqrt(1 - abar_k) eps_hat) / sqrt(abar_k)      (not clipped)
+    x0_hat  = (x_k - sqrt(1 - abar_k) eps_hat) / sqrt(abar_k),  clipped to [-1, 1] where the
+              sampler clips its x0 estimates (``clip_sample``)
 
 and it reports the epsilon error mean((eps_hat - eps)^2) over the chunk (the training loss at
 step k) and x0_hat's executed slice, a_{t .. t + n_action - 1}, in world units, for
@@ -91,6 +92,8 @@ def denoising_errors(policy, params, dataset: Dataset, frames: np.ndarray,
                 x_k = add_noise(schedule, x0, eps, k)
                 eps_hat = policy.denoiser(params, conditioning)(x_k, k)
                 x0_hat = predict_x0(x_k, eps_hat, schedule.alphas_cumprod[k][:, None, None])
+                if cfg.clip_sample:
+                    x0_hat = jnp.clip(x0_hat, -1.0, 1.0)
                 executed = policy.normalizer.unnormalize_action(x0_hat[0])[first:first + cfg.n_action_steps]
                 return jnp.mean(jnp.square(eps_hat - eps)), executed
 
