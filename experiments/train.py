@@ -66,10 +66,12 @@ def add_recipe_flags(parser: argparse.ArgumentParser) -> None:
                              "the measured recipe, on an accelerator; 'quick' on a CPU)")
     parser.add_argument("--devices", type=int, default=None, help="devices to split the batch over (default: all)")
     length = parser.add_mutually_exclusive_group()
+    run_length = _train_default(lambda c: f"{c.epochs:g} epochs" if c.epochs else f"{c.num_steps} steps")
     length.add_argument("--train-steps", type=int, default=None,
-                        help=f"optimiser steps (default: {_train_default(lambda c: c.num_steps)})")
+                        help=f"optimiser steps (default: {run_length})")
     length.add_argument("--epochs", type=float, default=None,
-                        help="passes over the training frames instead of --train-steps")
+                        help=f"passes over the training frames instead of --train-steps (default: "
+                             f"{run_length})")
     parser.add_argument("--batch-size", type=int, default=None,
                         help=f"global batch (default: {_train_default(lambda c: c.batch_size)})")
     parser.add_argument("--learning-rate", type=float, default=None,

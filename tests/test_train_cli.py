@@ -95,3 +95,12 @@ def test_set_reaches_any_field_of_both_halves_of_the_preset_together():
     # the run folder is named by the configuration --set made
     args = train.parse_args(["--task", "keyboard", "--preset", "quick", "--set", "policy.sampler=flow"])
     assert train.run_folder(args) == "runs/keyboard_tfdp_flow_seed0"
+
+
+def test_the_help_gives_each_presets_real_run_length():
+    from tfdp_jax.presets import PRESETS
+
+    text = " ".join(train.build_parser().format_help().split())
+    gpu, paper = PRESETS["gpu"].train, PRESETS["paper"].train
+    assert gpu.epochs is not None and paper.epochs is None  # one preset of each kind
+    assert f"gpu {gpu.epochs:g} epochs" in text and f"paper {paper.num_steps} steps" in text
