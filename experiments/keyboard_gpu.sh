@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The keyboard study on one GPU, run inside experiments/device_job.sh once the demonstrations are
-# collected into data/keyboard_128px_seed0. Every run trains for 150 epochs at batch 256 (AdamW
-# 3e-4, the paper's 500 warm-up steps), evaluates 24 seeds with DDIM-10 at 50, 100 and 150 epochs
-# with one compiled program, and writes runs/.../curve.json (and each point's results.json) as it
-# goes. Runs started together share the GPU.
+# collected into data/keyboard_128px_seed0. The recipe, grid and variants runs train for 150 epochs
+# at batch 256 (AdamW 3e-4, the paper's 500 warm-up steps, 4 executed actions), evaluate 24 seeds
+# with DDIM-10 at 50, 100 and 150 epochs with one compiled program, and write
+# runs/.../curve.json (and each point's results.json) as they go. Runs started together share the
+# GPU.
 #
 #   bash experiments/keyboard_gpu.sh recipe CROP FLOOR
 #       TF-DP with the paper's networks (bfloat16) and crop fraction CROP, field floor FLOOR, into
@@ -17,7 +18,7 @@
 #       the other variants with the paper's networks and the same settings, side by side, into
 #       runs/replicate_keyboard_paper/<variant> (where experiments.replicate finds them).
 #   bash experiments/keyboard_gpu.sh long EPOCHS [VARIANT [BATCH [LIMIT]]]
-#       one variant (default tfdp) with the 'gpu' preset (the settings above) at batch BATCH
+#       one variant (default tfdp) with the 'gpu' preset (tfdp_jax.presets) at batch BATCH
 #       (default 256) for EPOCHS epochs, evaluated over 24 seeds every 50 epochs with a time limit
 #       of LIMIT control steps (default 270, 1.5 times the task's 180: the episodes' step counts
 #       give the success within 180 from the same rollouts), into
