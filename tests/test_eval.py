@@ -278,7 +278,15 @@ def test_the_action_steps_override_keeps_the_network_and_rejects_a_longer_horizo
     executed = config.prediction_horizon - config.obs_steps + 1  # the most one chunk holds
     longest = with_action_steps(runner.policy, executed)
     assert longest.config.n_action_steps == executed
-    assert longest.config.prediction_horizon == config.prediction_horizon
+    # the network's own sample holds them all, and the first of them is what 1 executed action is
+    size = config.crop_size[0]
+    obs = {s: np.full((config.obs_steps, size, size, 3), 90, np.uint8) for s in config.streams}
+    obs["ee_pos"] = np.tile(np.float32([0.4, 0.0, 0.3]), (config.obs_steps, 1))
+    rng = jax.random.PRNGKey(2)
+    actions = jax.jit(longest.predict_action)(runner.params, obs, rng)
+    first = jax.jit(with_action_steps(runner.policy, 1).predict_action)(runner.params, obs, rng)
+    assert actions.shape == (executed, 4) and np.isfinite(actions).all()
+    np.testing.assert_allclose(first, actions[:1], rtol=1e-6)
     assert with_action_steps(runner.policy, None) is runner.policy
     for bad in (0, executed + 1):
         with pytest.raises(ValueError, match=f"1-{executed} .*predicts {config.prediction_horizon}"):

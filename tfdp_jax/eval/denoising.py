@@ -30,6 +30,7 @@ import numpy as np
 from tfdp_jax.data import Dataset, window_indices
 from tfdp_jax.data.augment import center_crop, random_crop
 from tfdp_jax.diffusion.forward_process import add_noise, predict_x0
+from tfdp_jax.eval.open_loop import map_windows
 
 
 def denoising_errors(policy, params, dataset: Dataset, frames: np.ndarray,
@@ -62,12 +63,6 @@ def denoising_errors(policy, params, dataset: Dataset, frames: np.ndarray,
     if steps.ndim != 1 or not len(steps) or steps.min() < 0 or steps.max() >= num_train_steps:
         raise ValueError(f"timesteps must be diffusion steps in 0-{num_train_steps - 1}, "
                          f"got {list(timesteps)}")
-    frames = np.asarray(frames, np.int32)
-    num = len(frames)
-    keys = jax.random.split(rng, num)
-    padded = -(-num // batch_size) * batch_size
-    frames_padded = np.concatenate([frames, np.full(padded - num, frames[0], np.int32)])
-    keys_padded = jnp.concatenate([keys, jnp.repeat(keys[:1], padded - num, axis=0)])
     first = cfg.obs_steps - 1
 
     @jax.jit
@@ -100,10 +95,4 @@ def denoising_errors(policy, params, dataset: Dataset, frames: np.ndarray,
             return jax.vmap(at)(jnp.asarray(steps))
         return jax.vmap(one)(frames, keys)
 
-    mse, executed = [], []
-    for start in range(0, padded, batch_size):
-        stop = start + batch_size
-        m, x = batch(params, dataset, frames_padded[start:stop], keys_padded[start:stop])
-        mse.append(np.asarray(m))
-        executed.append(np.asarray(x))
-    return np.concatenate(mse)[:num], np.concatenate(executed)[:num]
+    return map_windows(lambda f, k: batch(params, dataset, f, k), frames, rng, batch_size)

@@ -61,12 +61,6 @@ def predict_windows(policy, params, dataset: Dataset, frames: np.ndarray, rng: j
       float32[N, n_action_steps, A] in world units.
     """
     cfg = policy.config
-    frames = np.asarray(frames, np.int32)
-    num = len(frames)
-    keys = jax.random.split(rng, num)
-    padded = -(-num // batch_size) * batch_size
-    frames_padded = np.concatenate([frames, np.full(padded - num, frames[0], np.int32)])
-    keys_padded = jnp.concatenate([keys, jnp.repeat(keys[:1], padded - num, axis=0)])
 
     @jax.jit
     def batch(params, dataset, frames, keys):
@@ -77,13 +71,32 @@ def predict_windows(policy, params, dataset: Dataset, frames: np.ndarray, rng: j
             return policy.predict_action(params, window, key)
         return jax.vmap(one)(frames, keys)
 
+    return map_windows(lambda f, k: batch(params, dataset, f, k), frames, rng, batch_size, on_batch)
+
+
+def map_windows(batch_fn: Callable, frames: np.ndarray, rng: jax.Array, batch_size: int,
+                on_batch: Callable[[int, int], None] | None = None):
+    """``batch_fn(frames int32[b], keys (b, 2))`` (a compiled function of b windows) over all
+    ``frames`` in batches of b = ``batch_size``, the last padded with the first frame, so that one
+    program serves any N. Window i draws from ``split(rng, N)[i]`` whatever the batch;
+    ``on_batch(done, N)`` is called after each batch.
+
+    Returns:
+      ``batch_fn``'s outputs (a pytree of [b, ...] arrays) joined into NumPy arrays [N, ...].
+    """
+    frames = np.asarray(frames, np.int32)
+    num = len(frames)
+    keys = jax.random.split(rng, num)
+    padded = -(-num // batch_size) * batch_size
+    frames = np.concatenate([frames, np.full(padded - num, frames[0], np.int32)])
+    keys = jnp.concatenate([keys, jnp.repeat(keys[:1], padded - num, axis=0)])
     out = []
     for start in range(0, padded, batch_size):
         stop = start + batch_size
-        out.append(np.asarray(batch(params, dataset, frames_padded[start:stop], keys_padded[start:stop])))
+        out.append(jax.device_get(batch_fn(frames[start:stop], keys[start:stop])))
         if on_batch is not None:
             on_batch(min(stop, num), num)
-    return np.concatenate(out)[:num]
+    return jax.tree.map(lambda *parts: np.concatenate(parts)[:num], *out)
 
 
 def position_error(predicted: np.ndarray, target: np.ndarray) -> np.ndarray:
