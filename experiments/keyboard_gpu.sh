@@ -17,13 +17,16 @@
 #   bash experiments/keyboard_gpu.sh variants CROP FLOOR dp,dp_histact,tfdp_trace
 #       the other variants with the paper's networks and the same settings, side by side, into
 #       runs/replicate_keyboard_paper/<variant> (where experiments.replicate finds them).
-#   bash experiments/keyboard_gpu.sh long EPOCHS [VARIANT [BATCH [LIMIT]]]
+#   bash experiments/keyboard_gpu.sh long EPOCHS [VARIANT [BATCH [LIMIT [FIELD=VALUE ...]]]]
 #       one variant (default tfdp) with the 'gpu' preset (tfdp_jax.presets) at batch BATCH
-#       (default 256) for EPOCHS epochs, evaluated over 24 seeds every 50 epochs with a time limit
+#       (default 256) for EPOCHS epochs, evaluated over 24 seeds (or the seeds in $EVAL_SEEDS,
+#       e.g. 0-47) every 50 epochs and at the end with a time limit
 #       of LIMIT control steps (default 270, 1.5 times the task's 180: the episodes' step counts
 #       give the success within 180 from the same rollouts), into
-#       runs/keyboard_gpu_<variant>_b<BATCH>_<EPOCHS>ep. A run folder that exists is resumed, so
-#       a run cut off by `timeout -s INT` (which checkpoints it) goes on in the next job.
+#       runs/keyboard_gpu_<variant>_b<BATCH>_<EPOCHS>ep, with the preset's fields changed by any
+#       FIELD=VALUE given (`experiments.train --set`, e.g. policy.horizon=16) and the values
+#       appended to the folder's name (..._200ep_horizon16). A run folder that exists is resumed,
+#       so a run cut off by `timeout -s INT` (which checkpoints it) goes on in the next job.
 #   bash experiments/keyboard_gpu.sh parallel UNTIL 'EPOCHS VARIANT BATCH LIMIT' ...
 #       several `long` runs side by side on the one GPU, each logged to runs/long_<spec>.log and
 #       interrupted (so checkpointed, to be resumed by the same call later) at the Unix time UNTIL.
@@ -32,14 +35,17 @@ set -uo pipefail
 mode=$1
 if [ "$mode" = long ]; then
   epochs=$2 variant=${3:-tfdp} batch=${4:-256} limit=${5:-270}
+  shift $(($# < 5 ? $# : 5))
   curve=$(seq -s, 50 50 $((epochs - 1)))
   run="runs/keyboard_gpu_${variant}_b${batch}_${epochs}ep"
+  for assignment in "$@"; do run="${run}_${assignment##*.}"; done
+  run=${run//=/}
   resume=""
   [ -e "$run/training_data.json" ] && resume=--resume
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   exec python -m experiments.train --task keyboard --preset gpu --variant "$variant" --epochs "$epochs" \
-    --batch-size "$batch" ${curve:+--eval-epochs "$curve"} --eval-seeds 0-23 --eval-max-steps "$limit" \
-    --checkpoint-every 1000000 --out "$run" $resume
+    --batch-size "$batch" ${curve:+--eval-epochs "$curve"} --eval-seeds "${EVAL_SEEDS:-0-23}" --eval-max-steps "$limit" \
+    --checkpoint-every 1000000 --out "$run" $resume ${1:+--set "$@"}
 fi
 if [ "$mode" = parallel ]; then
   until=$2; shift 2
