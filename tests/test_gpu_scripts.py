@@ -1,0 +1,75 @@
+"""experiments/keyboard_gpu.sh builds the training commands its header documents: each GPU call
+costs minutes of device time, so a wrong flag must show here, on the CPU, not there. A stand-in
+``python`` on PATH records the command instead of running it; the real ``experiments.train``
+parser then reads it back."""
+
+import dataclasses
+import json
+import os
+import pathlib
+import shlex
+import subprocess
+import sys
+import time
+
+from experiments import train
+from tfdp_jax.presets import PRESETS
+
+SCRIPT = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "keyboard_gpu.sh"
+
+
+def _run_script(tmp_path, *args, env=None):
+    """Runs the script in ``tmp_path`` with a ``python`` that appends its argv (as JSON) to
+    ``commands.jsonl``; returns the recorded argv lists."""
+    shim = tmp_path / "bin" / "python"
+    shim.parent.mkdir(exist_ok=True)
+    shim.write_text(f"#!/bin/sh\nexec {shlex.quote(sys.executable)} -c "
+                    "'import json, sys; open(\"commands.jsonl\", \"a\").write(json.dumps(sys.argv[1:]) + \"\\n\")' "
+                    '"$@"\n')
+    shim.chmod(0o755)
+    environ = {name: value for name, value in os.environ.items() if name != "EVAL_SEEDS"}
+    environ.update(PATH=f"{shim.parent}{os.pathsep}{environ['PATH']}", **(env or {}))
+    subprocess.run(["bash", str(SCRIPT), *args], cwd=tmp_path, env=environ, check=True, timeout=60)
+    lines = (tmp_path / "commands.jsonl").read_text().splitlines()
+    return [json.loads(line) for line in lines]
+
+
+def _train_args(argv):
+    assert argv[:2] == ["-m", "experiments.train"]
+    return train.parse_args(argv[2:])
+
+
+def test_long_applies_the_overrides_names_them_in_the_folder_and_takes_the_seeds(tmp_path):
+    (argv,) = _run_script(tmp_path, "long", "200", "tfdp", "256", "270",
+                          "policy.horizon=16", "policy.n_action_steps=8", env={"EVAL_SEEDS": "0-47"})
+    args = _train_args(argv)
+    policy, config = train.build_configs(args)
+    assert (policy.variant, policy.horizon, policy.n_action_steps) == ("tfdp", 16, 8)
+    assert (config.epochs, config.batch_size) == (200.0, 256)
+    assert args.out == "runs/keyboard_gpu_tfdp_b256_200ep_horizon16_n_action_steps8"
+    assert train.evaluation_seeds(args) == list(range(48))
+    assert train.curve_epochs(args.eval_epochs) == (50.0, 100.0, 150.0)
+    assert args.eval_max_steps == 270 and not args.resume
+
+
+def test_long_without_overrides_keeps_the_gpu_preset_and_resumes_a_started_run(tmp_path):
+    run = tmp_path / "runs" / "keyboard_gpu_dp_b256_150ep"
+    run.mkdir(parents=True)
+    (run / "training_data.json").write_text("{}")
+    (argv,) = _run_script(tmp_path, "long", "150", "dp")
+    args = _train_args(argv)
+    policy, _ = train.build_configs(args)
+    assert policy == dataclasses.replace(PRESETS["gpu"].policy, variant="dp")
+    assert args.out == "runs/keyboard_gpu_dp_b256_150ep" and args.resume
+    assert train.evaluation_seeds(args) == list(range(24))
+
+
+def test_parallel_starts_every_spec_with_its_own_log(tmp_path):
+    (tmp_path / "runs").mkdir()
+    until = int(time.time()) + 60
+    commands = _run_script(tmp_path, "parallel", str(until), "100 tfdp 256 270 policy.horizon=16",
+                           "100 dp")
+    assert sorted(_train_args(argv).out for argv in commands) == [
+        "runs/keyboard_gpu_dp_b256_100ep", "runs/keyboard_gpu_tfdp_b256_100ep_horizon16"]
+    logs = sorted(path.name for path in (tmp_path / "runs").glob("long_*.log"))
+    assert logs == ["long_100_dp.log", "long_100_tfdp_256_270_policy.horizon=16.log"]
