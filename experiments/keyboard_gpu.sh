@@ -20,9 +20,9 @@
 #   bash experiments/keyboard_gpu.sh long EPOCHS [VARIANT [BATCH [LIMIT [FIELD=VALUE ...]]]]
 #       one variant (default tfdp) with the 'gpu' preset (tfdp_jax.presets) at batch BATCH
 #       (default 256) for EPOCHS epochs, evaluated over 24 seeds (or the seeds in $EVAL_SEEDS,
-#       e.g. 0-47) every 50 epochs and at the end with a time limit
-#       of LIMIT control steps (default 270, 1.5 times the task's 180: the episodes' step counts
-#       give the success within 180 from the same rollouts), into
+#       e.g. 0-47) every 50 epochs and at the end with a time limit of LIMIT control steps
+#       (default 270, 1.5 times the task's 180: the episodes' step counts give the success within
+#       180 from the same rollouts), into
 #       runs/keyboard_gpu_<variant>_b<BATCH>_<EPOCHS>ep, with the preset's fields changed by any
 #       FIELD=VALUE given (`experiments.train --set`, e.g. policy.horizon=16) and the values
 #       appended to the folder's name (..._200ep_horizon16). A run folder that exists is resumed,
