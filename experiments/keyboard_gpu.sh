@@ -27,7 +27,7 @@
 #       FIELD=VALUE given (`experiments.train --set`, e.g. policy.horizon=16) and the values
 #       appended to the folder's name (..._200ep_horizon16). A run folder that exists is resumed,
 #       so a run cut off by `timeout -s INT` (which checkpoints it) goes on in the next job.
-#   bash experiments/keyboard_gpu.sh parallel UNTIL 'EPOCHS VARIANT BATCH LIMIT' ...
+#   bash experiments/keyboard_gpu.sh parallel UNTIL 'EPOCHS VARIANT BATCH LIMIT [FIELD=VALUE ...]' ...
 #       several `long` runs side by side on the one GPU, each logged to runs/long_<spec>.log and
 #       interrupted (so checkpointed, to be resumed by the same call later) at the Unix time UNTIL.
 #       The demonstrations must be collected first (two runs would collect them at once).
@@ -38,8 +38,10 @@ if [ "$mode" = long ]; then
   shift $(($# < 5 ? $# : 5))
   curve=$(seq -s, 50 50 $((epochs - 1)))
   run="runs/keyboard_gpu_${variant}_b${batch}_${epochs}ep"
-  for assignment in "$@"; do run="${run}_${assignment##*.}"; done
-  run=${run//=/}
+  for assignment in "$@"; do
+    name=${assignment%%=*}
+    run="${run}_${name##*.}${assignment#*=}"
+  done
   resume=""
   [ -e "$run/training_data.json" ] && resume=--resume
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -99,6 +101,6 @@ case $mode in
         > "runs/paper_$variant.log" 2>&1 &
     done
     ;;
-  *) echo "usage: $0 recipe|grid|variants CROP FLOOR [VARIANTS] | long EPOCHS [VARIANT [BATCH [LIMIT]]] | parallel UNTIL SPEC..." >&2; exit 2 ;;
+  *) echo "usage: $0 recipe|grid|variants CROP FLOOR [VARIANTS] | long EPOCHS [VARIANT [BATCH [LIMIT [FIELD=VALUE ...]]]] | parallel UNTIL SPEC..." >&2; exit 2 ;;
 esac
 wait

@@ -67,9 +67,11 @@ def test_long_without_overrides_keeps_the_gpu_preset_and_resumes_a_started_run(t
 def test_parallel_starts_every_spec_with_its_own_log(tmp_path):
     (tmp_path / "runs").mkdir()
     until = int(time.time()) + 60
-    commands = _run_script(tmp_path, "parallel", str(until), "100 tfdp 256 270 policy.horizon=16",
-                           "100 dp")
+    commands = _run_script(tmp_path, "parallel", str(until),
+                           "100 tfdp 256 270 policy.rendering.focus_floor=0.5", "100 dp")
     assert sorted(_train_args(argv).out for argv in commands) == [
-        "runs/keyboard_gpu_dp_b256_100ep", "runs/keyboard_gpu_tfdp_b256_100ep_horizon16"]
+        "runs/keyboard_gpu_dp_b256_100ep", "runs/keyboard_gpu_tfdp_b256_100ep_focus_floor0.5"]
+    floors = sorted(train.build_configs(_train_args(argv))[0].rendering.focus_floor for argv in commands)
+    assert floors == [0.3, 0.5]  # the gpu preset's, and the override's
     logs = sorted(path.name for path in (tmp_path / "runs").glob("long_*.log"))
-    assert logs == ["long_100_dp.log", "long_100_tfdp_256_270_policy.horizon=16.log"]
+    assert logs == ["long_100_dp.log", "long_100_tfdp_256_270_policy.rendering.focus_floor=0.5.log"]

@@ -3,6 +3,7 @@
 import pytest
 
 from experiments import train
+from tfdp_jax.presets import PRESETS
 
 
 def _configs(*flags):
@@ -71,8 +72,6 @@ def test_recollecting_into_a_folder_removes_the_older_collections_extra_episodes
 
 
 def test_the_gpu_preset_is_the_papers_networks_with_the_measured_recipe():
-    from tfdp_jax.presets import PRESETS
-
     policy, config = PRESETS["gpu"].policy, PRESETS["gpu"].train
     paper = PRESETS["paper"].policy
     assert (policy.trunk_widths, policy.down_dims, policy.num_train_steps) == (paper.trunk_widths, paper.down_dims, 100)
@@ -98,8 +97,6 @@ def test_set_reaches_any_field_of_both_halves_of_the_preset_together():
 
 
 def test_the_help_gives_each_presets_real_run_length():
-    from tfdp_jax.presets import PRESETS
-
     text = " ".join(train.build_parser().format_help().split())
     gpu, paper = PRESETS["gpu"].train, PRESETS["paper"].train
     assert gpu.epochs is not None and paper.epochs is None  # one preset of each kind
