@@ -12,6 +12,7 @@ import fcntl
 import json
 import os
 import shutil
+import signal
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from tfdp_jax.data import EpisodeFormatError, load_dataset, read_episode
 from tfdp_jax.data.episode import save_episode
 from tfdp_jax.data.synthetic import synthetic_episode, write_synthetic_dataset
 from tfdp_jax.policy import SMOKE
+from tfdp_jax.training import loop
 from tfdp_jax.training import (CheckpointWriteError, RunFolderError, TrainConfig, checkpoint_manager,
                                load_trained_policy, record_training_data, run_lock, train as train_loop)
 
@@ -332,6 +334,35 @@ def test_ctrl_c_during_training_checkpoints_the_finished_steps(dataset, tmp_path
     with pytest.raises(KeyboardInterrupt):
         train_loop(POLICY, dataset, out, SHORT_RUN, progress=interrupt_at_4)
     assert checkpoint_manager(out, SHORT_RUN).latest_step() == 4
+
+
+def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monkeypatch):
+    """A SIGINT (Ctrl-C, ``timeout -s INT``) that lands after the step has taken (donated) the
+    state and before the loop holds the new one: the step finishes, is checkpointed, and resuming
+    trains only what is left."""
+    make_step = loop.make_train_step
+
+    def make_interrupted_step(*args, **kwargs):
+        step, calls = make_step(*args, **kwargs), []
+
+        def interrupted_step(*step_args):
+            out = step(*step_args)
+            calls.append(None)
+            if len(calls) == 5:
+                os.kill(os.getpid(), signal.SIGINT)
+            return out
+        return interrupted_step
+
+    monkeypatch.setattr(loop, "make_train_step", make_interrupted_step)
+    out = str(tmp_path / "run")
+    with pytest.raises(KeyboardInterrupt):
+        train_loop(POLICY, dataset, out, SHORT_RUN)
+    assert checkpoint_manager(out, SHORT_RUN).latest_step() == 5
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    monkeypatch.setattr(loop, "make_train_step", make_step)
+    _, state, history = train_loop(POLICY, dataset, out, SHORT_RUN, resume=True)
+    np.testing.assert_array_equal(history["step"], [6])
+    assert int(state.step) == 6
 
 
 def test_ctrl_c_in_the_job_exits_130_and_says_how_to_continue(tmp_path, monkeypatch, capsys):

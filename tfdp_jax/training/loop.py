@@ -8,11 +8,19 @@ device until the next report (or checkpoint) fetches them all at once. Every fet
 checked; a non-finite one stops the run with its step number BEFORE the state that produced it
 can be checkpointed (and parameters are checked before each save), so the last checkpoint on
 disk is always a good one.
+
+A Ctrl-C (SIGINT, also ``timeout -s INT``) checkpoints the finished steps and stops. One that
+arrives while a step is being dispatched is held until the step has returned: the step donates
+the state's buffers, so an interrupt between the donation and the new state's assignment would
+leave no state to save.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import signal
+import threading
 import time
 from collections.abc import Callable, Collection, Sequence
 
@@ -69,6 +77,45 @@ def _saved_policy(out_dir: str, policy: Policy, config: TrainConfig) -> Policy:
 
 def _unreplicate(tree):
     return jax.tree.map(lambda x: x[0], tree)
+
+
+class _InterruptsBetweenSteps:
+    """Holds a SIGINT that arrives inside ``with guard.step():`` until the block has finished.
+
+    Outside a step (reports, checkpoints, snapshots' evaluations) SIGINT interrupts at once, as
+    does a second SIGINT inside a step (the user insisting). Installed only in the main thread and only over Python's
+    default handler (an ignored or custom SIGINT is left as it is).
+    """
+
+    def __init__(self):
+        self._in_step = self._held = False
+        self._previous = None
+
+    def __enter__(self):
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            self._previous = signal.signal(signal.SIGINT, self._on_sigint)
+        return self
+
+    def __exit__(self, *exc_info):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+    def _on_sigint(self, signum, frame):
+        if self._in_step and not self._held:
+            self._held = True
+            return
+        raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def step(self):
+        self._in_step = True
+        try:
+            yield
+        finally:
+            self._in_step = False
+        if self._held:
+            raise KeyboardInterrupt
 
 
 def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
@@ -166,24 +213,28 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
             progress(record)
 
     try:
-        for done in range(first_step + 1, config.num_steps + 1):
-            replicated, metrics = train_step(replicated, data, normalizer, hyperparameters)
-            pending.append(metrics)
-            save = done % config.checkpoint_every == 0 or done == config.num_steps
-            snapshot = done in snapshot_steps and on_snapshot is not None
-            if save or done % config.log_every == 0 or done in snapshot_steps:
-                report(done, save and not snapshot)
-            if snapshot:  # results first: the snapshot's callback runs before its checkpoint
-                paused = time.perf_counter()
-                on_snapshot(done, policy, _unreplicate(replicated))
-                if save:
-                    checkpoint(done)
-                last_report += time.perf_counter() - paused
+        with _InterruptsBetweenSteps() as interrupts:
+            for done in range(first_step + 1, config.num_steps + 1):
+                with interrupts.step():
+                    replicated, metrics = train_step(replicated, data, normalizer, hyperparameters)
+                    pending.append(metrics)
+                save = done % config.checkpoint_every == 0 or done == config.num_steps
+                snapshot = done in snapshot_steps and on_snapshot is not None
+                if save or done % config.log_every == 0 or done in snapshot_steps:
+                    report(done, save and not snapshot)
+                if snapshot:  # results first: the snapshot's callback runs before its checkpoint
+                    paused = time.perf_counter()
+                    on_snapshot(done, policy, _unreplicate(replicated))
+                    if save:
+                        checkpoint(done)
+                    last_report += time.perf_counter() - paused
     except KeyboardInterrupt:  # save what is finished, then stop as asked
         done = first_step + len(history["step"]) + len(pending)
+        # a second SIGINT inside a step leaves the donated state deleted: the last checkpoint stands
+        intact = not any(leaf.is_deleted() for leaf in jax.tree.leaves(replicated))
         if pending:
-            report(done, save=True)
-        elif done > first_step and manager.latest_step() != done:
+            report(done, save=intact)
+        elif intact and done > first_step and manager.latest_step() != done:
             checkpoint(done)  # interrupted in a snapshot's callback, before its checkpoint
         raise
     return policy, _unreplicate(replicated), {k: np.asarray(v) for k, v in history.items()}
