@@ -76,8 +76,8 @@ def test_the_gpu_preset_is_the_papers_networks_with_the_measured_recipe():
     paper = PRESETS["paper"].policy
     assert (policy.trunk_widths, policy.down_dims, policy.num_train_steps) == (paper.trunk_widths, paper.down_dims, 100)
     assert (policy.sampler, policy.dtype, policy.crop_fraction, policy.rendering.focus_floor) == ("ddim", "bfloat16", 1.0, 0.3)
-    assert (policy.horizon, policy.n_obs_steps, policy.n_action_steps) == (paper.horizon, paper.n_obs_steps, 6)
-    assert policy.n_obs_steps + policy.n_action_steps - 1 == policy.prediction_horizon  # all it predicts
+    assert (policy.horizon, policy.n_obs_steps, policy.n_action_steps) == (16, paper.n_obs_steps, 8)
+    assert policy.prediction_horizon == 16 and paper.horizon == 8
     assert (config.batch_size, config.learning_rate, config.epochs, config.warmup_steps) == (256, 3e-4, 200.0, 500)
 
 

@@ -166,10 +166,11 @@ epsilon network and loss as DDPM; DDPM's 50 steps make CPU evaluations slow). No
 field floor of 0.3 (the focused global view keeps 30 % of the scene away from the trace): the
 evidence for these choices is in ``experiments/RESULTS.md``."""
 
-GPU = dataclasses.replace(PAPER, sampler="ddim", dtype="bfloat16", crop_fraction=1.0,
-                          n_action_steps=6, rendering=TraceRendering(focus_floor=0.3))
+GPU = dataclasses.replace(PAPER, sampler="ddim", dtype="bfloat16", crop_fraction=1.0, horizon=16,
+                          n_action_steps=8, rendering=TraceRendering(focus_floor=0.3))
 """The paper's networks with the settings of the recipe measured to solve the keyboard task on one
 GPU (with the 'gpu' training preset; ``experiments/RESULTS.md``): bfloat16 computation (float32
 parameters), no random crop, field floor 0.3, DDIM-10 sampling of the same 100-step epsilon
-network (the paper's DDIM setting), and 6 executed actions per chunk, all that the 8-step
-prediction from 3 observations holds (the paper's appendix executes 4, its table says 8)."""
+network (the paper's DDIM setting), and 8 executed actions per chunk (the paper's table; its
+appendix executes 4) out of a 16-step prediction (Diffusion Policy's; the paper's appendix
+predicts 8, which from 3 observations holds at most 6 executed actions)."""
