@@ -80,11 +80,11 @@ def _unreplicate(tree):
 
 
 class _InterruptsBetweenSteps:
-    """Holds a SIGINT that arrives inside ``with guard.step():`` until the block has finished.
+    """Holds a SIGINT that arrives inside ``with interrupts.step():`` until the block has finished.
 
     Outside a step (reports, checkpoints, snapshots' evaluations) SIGINT interrupts at once, as
-    does a second SIGINT inside a step (the user insisting). Installed only in the main thread and only over Python's
-    default handler (an ignored or custom SIGINT is left as it is).
+    does a second SIGINT inside a step (the user insisting). Installed only in the main thread and
+    only over Python's default handler (an ignored or custom SIGINT is left as it is).
     """
 
     def __init__(self):
