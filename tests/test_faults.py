@@ -336,10 +336,12 @@ def test_ctrl_c_during_training_checkpoints_the_finished_steps(dataset, tmp_path
     assert checkpoint_manager(out, SHORT_RUN).latest_step() == 4
 
 
-def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monkeypatch):
-    """A SIGINT (Ctrl-C, ``timeout -s INT``) that lands after the step has taken (donated) the
-    state and before the loop holds the new one: the step finishes, is checkpointed, and resuming
-    trains only what is left."""
+@pytest.mark.parametrize("sigints, saved", [(1, 5), (2, 3)])
+def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monkeypatch, sigints, saved):
+    """SIGINTs (Ctrl-C, ``timeout -s INT``) that land after step 5 has taken (donated) the state
+    and before the loop holds the new one. One is held: step 5 finishes and is checkpointed. A
+    second interrupts at once, losing step 5's state and the step-4 state it was given: the run
+    stops without a save, on its last checkpoint (step 3). Resuming trains only what is left."""
     make_step = loop.make_train_step
 
     def make_interrupted_step(*args, **kwargs):
@@ -349,7 +351,8 @@ def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monke
             out = step(*step_args)
             calls.append(None)
             if len(calls) == 5:
-                os.kill(os.getpid(), signal.SIGINT)
+                for _ in range(sigints):
+                    os.kill(os.getpid(), signal.SIGINT)
             return out
         return interrupted_step
 
@@ -357,11 +360,11 @@ def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monke
     out = str(tmp_path / "run")
     with pytest.raises(KeyboardInterrupt):
         train_loop(POLICY, dataset, out, SHORT_RUN)
-    assert checkpoint_manager(out, SHORT_RUN).latest_step() == 5
+    assert checkpoint_manager(out, SHORT_RUN).latest_step() == saved
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     monkeypatch.setattr(loop, "make_train_step", make_step)
     _, state, history = train_loop(POLICY, dataset, out, SHORT_RUN, resume=True)
-    np.testing.assert_array_equal(history["step"], [6])
+    np.testing.assert_array_equal(history["step"], np.arange(saved + 1, 7))
     assert int(state.step) == 6
 
 
