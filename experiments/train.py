@@ -437,7 +437,7 @@ def _run_job(policy_config, config, out, *, task, data, data_root, episodes, ima
             policy_config, config, out, data_dir, resume=resume, devices=devices,
             evaluation=snapshots, snapshot_epochs=evaluation.epochs if evaluation else ())
     except KeyboardInterrupt:
-        print("interrupted: the finished steps are checkpointed; continue with --resume "
+        print("interrupted: the run is saved up to its last checkpoint; continue with --resume "
               "(a run with nothing left to train evaluates its last checkpoint)", file=sys.stderr)
         return 130, None
     except (NonFiniteLossError, CheckpointWriteError) as error:

@@ -341,7 +341,8 @@ def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monke
     """SIGINTs (Ctrl-C, ``timeout -s INT``) that land after step 5 has taken (donated) the state
     and before the loop holds the new one. One is held: step 5 finishes and is checkpointed. A
     second interrupts at once, losing step 5's state and the step-4 state it was given: the run
-    stops without a save, on its last checkpoint (step 3). Resuming trains only what is left."""
+    stops without a save, on its last checkpoint (step 3), and says so. Resuming trains only what
+    is left."""
     make_step = loop.make_train_step
 
     def make_interrupted_step(*args, **kwargs):
@@ -358,9 +359,13 @@ def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monke
 
     monkeypatch.setattr(loop, "make_train_step", make_interrupted_step)
     out = str(tmp_path / "run")
+    said = []
     with pytest.raises(KeyboardInterrupt):
-        train_loop(POLICY, dataset, out, SHORT_RUN)
+        train_loop(POLICY, dataset, out, SHORT_RUN, report=said.append)
     assert checkpoint_manager(out, SHORT_RUN).latest_step() == saved
+    assert said == ([] if sigints == 1 else [
+        "a second interrupt stopped step 5 before its state returned: the run stays at its last "
+        "checkpoint (step 3)"])
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     monkeypatch.setattr(loop, "make_train_step", make_step)
     _, state, history = train_loop(POLICY, dataset, out, SHORT_RUN, resume=True)
@@ -375,7 +380,7 @@ def test_ctrl_c_in_the_job_exits_130_and_says_how_to_continue(tmp_path, monkeypa
     monkeypatch.setattr(train, "run_training", interrupted)
     args = train.parse_args(["--data", str(tmp_path), "--preset", "smoke", "--out", str(tmp_path / "run")])
     assert train.run(args) == (130, None)
-    assert "interrupted: the finished steps are checkpointed; continue with --resume" in capsys.readouterr().err
+    assert "interrupted: the run is saved up to its last checkpoint; continue with --resume" in capsys.readouterr().err
 
 
 def test_a_full_disk_stops_training_naming_the_step_and_keeps_the_last_checkpoint(dataset, tmp_path,

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Collection, Sequence
@@ -118,6 +119,10 @@ class _InterruptsBetweenSteps:
             raise KeyboardInterrupt
 
 
+def _print_to_stderr(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
 def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
           config: TrainConfig = TrainConfig(), devices: Sequence[jax.Device] | None = None,
           resume: bool = False, progress: Callable[[dict], None] | None = None,
@@ -140,8 +145,8 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         'elapsed_s', 'checkpoint' (the step saved, or None)}.
       snapshot_steps: steps after which ``on_snapshot(step, policy, state)`` is called with the
         unreplicated TrainState (its time is not counted in the reported rates).
-      report: called with a line about a resumed run's skipped (incomplete) checkpoints
-        (default: stderr).
+      report: called with a line about a resumed run's skipped (incomplete) checkpoints, or
+        about an interrupt that left nothing to save (default: stderr).
 
     Returns:
       (policy, state, history): the Policy, the final unreplicated TrainState, and
@@ -187,7 +192,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         except OSError as error:
             raise CheckpointWriteError(done, out_dir, error, manager.latest_step()) from error
 
-    def report(done: int, save: bool) -> None:
+    def log_block(done: int, save: bool) -> None:
         nonlocal pending, last_report
         block = jax.device_get(pending)
         losses = np.array([m["loss"][0] for m in block])
@@ -221,7 +226,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
                 save = done % config.checkpoint_every == 0 or done == config.num_steps
                 snapshot = done in snapshot_steps and on_snapshot is not None
                 if save or done % config.log_every == 0 or done in snapshot_steps:
-                    report(done, save and not snapshot)
+                    log_block(done, save and not snapshot)
                 if snapshot:  # results first: the snapshot's callback runs before its checkpoint
                     paused = time.perf_counter()
                     on_snapshot(done, policy, _unreplicate(replicated))
@@ -232,8 +237,12 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         done = first_step + len(history["step"]) + len(pending)
         # a second SIGINT inside a step leaves the donated state deleted: the last checkpoint stands
         intact = not any(leaf.is_deleted() for leaf in jax.tree.leaves(replicated))
+        if not intact:
+            (report or _print_to_stderr)(
+                f"a second interrupt stopped step {done + 1} before its state returned: the run stays "
+                f"at its last checkpoint (step {manager.latest_step()})")
         if pending:
-            report(done, save=intact)
+            log_block(done, save=intact)
         elif intact and done > first_step and manager.latest_step() != done:
             checkpoint(done)  # interrupted in a snapshot's callback, before its checkpoint
         raise
