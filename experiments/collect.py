@@ -1,7 +1,7 @@
 """Collect scripted expert demonstrations in MJX.
 
     python -m experiments.collect --task keyboard --episodes 30 [--out data/keyboard] \
-        [--seed S] [--image-size 128] [--batch-size B] [--preview]
+        [--seed S] [--image-size 128] [--batch-size B] [--global-camera-tilt DEG] [--preview]
 
 Batched expert rollouts (one jitted, vmapped scan per batch); only successful episodes are kept
 and written as ``episode_NNN.npz`` plus ``meta.json``. ``--preview`` writes ``preview.png`` (the
@@ -16,6 +16,7 @@ import numpy as np
 
 from experiments.compilation_cache import use_compilation_cache
 from tfdp_jax.sim import TASKS
+from tfdp_jax.sim.robot.scene import MAX_GLOBAL_TILT_DEG
 from tfdp_jax.data.collect import collect_demos
 
 
@@ -29,12 +30,19 @@ def parse_args(argv=None):
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--batch-size", type=int, default=None,
                         help="episodes per vmapped rollout (default: 8 on a GPU, 1 on the CPU)")
+    parser.add_argument("--global-camera-tilt", type=float, default=0.0, metavar="DEG",
+                        help="tilt the global camera DEG degrees from straight down, towards the "
+                             f"far side of the table (0 to {MAX_GLOBAL_TILT_DEG:g}; default 0). Runs "
+                             "trained on these demonstrations are evaluated with the same camera")
     parser.add_argument("--preview", action="store_true", help="write preview.png of episode 0")
     args = parser.parse_args(argv)
     if args.episodes is None:
         args.episodes = TASKS[args.task].demonstrations
     if args.episodes < 1 or (args.batch_size or 1) < 1 or args.image_size < 1:
         parser.error("--episodes, --batch-size and --image-size must be positive")
+    if not 0 <= args.global_camera_tilt <= MAX_GLOBAL_TILT_DEG:
+        parser.error(f"--global-camera-tilt must be in [0, {MAX_GLOBAL_TILT_DEG:g}] degrees, "
+                     f"got {args.global_camera_tilt:g}")
     args.out = args.out or os.path.join("data", args.task)
     return args
 
@@ -48,7 +56,8 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     use_compilation_cache()
     meta = collect_demos(args.task, args.episodes, args.out, seed=args.seed, image_size=args.image_size,
-                         batch_size=args.batch_size, progress=print_progress)
+                         batch_size=args.batch_size, progress=print_progress,
+                         global_camera_tilt_deg=args.global_camera_tilt)
     print(f"wrote {meta['succeeded']} episodes ({meta['attempted']} attempted) to {args.out}")
     if args.preview and meta["succeeded"]:
         from tfdp_jax.sim.preview import preview_sheet

@@ -70,16 +70,18 @@ class PolicyEvaluator:
     The first call compiles the rollout (``tfdp_jax.eval.compile_evaluation``); later calls with
     other parameters of the same configuration (a learning curve's snapshots) reuse it. Each call
     writes ``results.json`` and ``paths.npz`` into its folder first, then the trajectory figure (skipped, with one
-    line saying so, when matplotlib is missing) and, with ``video``, the GIF.
+    line saying so, when matplotlib is missing) and, with ``video``, the GIF. The scenes are the
+    task's with ``scene``, the scene options of the policy's demonstrations
+    (``tfdp_jax.sim.scene_options``, recorded in the run's ``training_data.json``).
     """
 
     def __init__(self, policy, seeds: Sequence[int], *, task: str = "keyboard",
                  max_steps: int | None = None, sampler_rng_seed: int = 0, video: bool = False,
                  progress: Callable[[str], None] | None = None, show_bar: bool = False,
-                 reset_keys=None, disturbance: int = 0):
+                 reset_keys=None, disturbance: int = 0, scene: dict | None = None):
         from tfdp_jax.sim import make_env
 
-        options = {"image_size": policy.config.image_size, "disturbance": disturbance}
+        options = {**(scene or {}), "image_size": policy.config.image_size, "disturbance": disturbance}
         if max_steps is not None:
             options["max_steps"] = max_steps
         self.policy, self.seeds, self.task = policy, list(seeds), task
@@ -209,7 +211,8 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
     Returns:
       ``tfdp_jax.eval.summary`` plus checkpoint, checkpoint_step (and demos) and the files written.
     """
-    from tfdp_jax.training import load_trained_policy, read_run_files, recorded_task, run_lock
+    from tfdp_jax.training import (load_trained_policy, read_run_files, recorded_scene, recorded_task,
+                                   run_lock)
 
     read_run_files(checkpoint_dir)  # a folder that is not a run fails here, naming the file
     trained_on = recorded_task(checkpoint_dir)
@@ -232,7 +235,8 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
     with run_lock(out_dir):
         evaluator = PolicyEvaluator(policy, seeds, task=task, max_steps=max_steps,
                                     sampler_rng_seed=sampler_rng_seed, video=video, progress=report,
-                                    show_bar=show_bar, reset_keys=reset_keys, disturbance=disturbance)
+                                    show_bar=show_bar, reset_keys=reset_keys, disturbance=disturbance,
+                                    scene=recorded_scene(checkpoint_dir))
         provenance = {"demos": demos} if demos else {}
         return evaluator(params, out_dir, checkpoint=checkpoint_dir,
                          checkpoint_step=checkpoint_step, **provenance)

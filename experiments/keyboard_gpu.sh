@@ -25,8 +25,10 @@
 #       180 from the same rollouts), into
 #       runs/keyboard_gpu_<variant>_b<BATCH>_<EPOCHS>ep, with the preset's fields changed by any
 #       FIELD=VALUE given (`experiments.train --set`, e.g. policy.horizon=16) and the values
-#       appended to the folder's name (..._200ep_horizon16). A run folder that exists is resumed,
-#       so a run cut off by `timeout -s INT` (which checkpoints it) goes on in the next job.
+#       appended to the folder's name (..._200ep_horizon16). With $GLOBAL_CAMERA_TILT (degrees) its
+#       demonstrations and evaluations see the global camera tilted that much
+#       (`experiments.train --global-camera-tilt`, folder ..._tilt45). A run folder that exists is
+#       resumed, so a run cut off by `timeout -s INT` (which checkpoints it) goes on in the next job.
 #   bash experiments/keyboard_gpu.sh parallel UNTIL 'EPOCHS VARIANT BATCH LIMIT [FIELD=VALUE ...]' ...
 #       several `long` runs side by side on the one GPU, each logged to runs/long_<spec>.log and
 #       interrupted (so checkpointed, to be resumed by the same call later) at the Unix time UNTIL.
@@ -42,12 +44,14 @@ if [ "$mode" = long ]; then
     name=${assignment%%=*}
     run="${run}_${name##*.}${assignment#*=}"
   done
+  tilt=${GLOBAL_CAMERA_TILT:-0}
+  [ "$tilt" != 0 ] && run="${run}_tilt${tilt}"
   resume=""
   [ -e "$run/training_data.json" ] && resume=--resume
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
   exec python -m experiments.train --task keyboard --preset gpu --variant "$variant" --epochs "$epochs" \
     --batch-size "$batch" ${curve:+--eval-epochs "$curve"} --eval-seeds "${EVAL_SEEDS:-0-23}" --eval-max-steps "$limit" \
-    --checkpoint-every 1000000 --out "$run" $resume ${1:+--set "$@"}
+    --global-camera-tilt "$tilt" --checkpoint-every 1000000 --out "$run" $resume ${1:+--set "$@"}
 fi
 if [ "$mode" = parallel ]; then
   until=$2; shift 2

@@ -42,6 +42,7 @@ from tfdp_jax.files import write_json
 from tfdp_jax.policy import VARIANTS
 from tfdp_jax.policy.config import DTYPES
 from tfdp_jax.presets import PRESETS, Preset, override
+from tfdp_jax.sim import scene_options
 from tfdp_jax.sim.tasks import TASKS
 from tfdp_jax.training import (CheckpointWriteError, NonFiniteLossError, record_training_data,
                                recorded_training_data, refuse_existing_run, run_lock, train)
@@ -99,12 +100,15 @@ def add_recipe_flags(parser: argparse.ArgumentParser) -> None:
 
 def add_collection_flags(group) -> None:
     """The flags of a sim task's demonstrations (``task_dataset``): --episodes, --image-size,
-    --data-root."""
+    --global-camera-tilt, --data-root."""
     group.add_argument("--episodes", type=int, default=None,
                        help="demonstrations to collect (default: the paper's for the task; "
                             f"{SMOKE_EPISODES} with --preset smoke)")
     group.add_argument("--image-size", type=int, default=None,
                        help=f"camera images (default: {_preset_default(lambda p: p.image_size)})")
+    group.add_argument("--global-camera-tilt", type=float, default=0.0, metavar="DEG",
+                       help="collect with the global camera tilted DEG degrees from straight down "
+                            "(experiments.collect); the evaluations use the same camera")
     group.add_argument("--data-root", default="data", help="where collected demonstrations are cached")
 
 
@@ -240,7 +244,8 @@ def run_training(policy_config, config, out: str, data_dir: str, *, resume: bool
         evaluation(snapshots[step], policy, state, out, step == config.num_steps)
 
     os.makedirs(out, exist_ok=True)
-    record_training_data(out, data_dir, read_meta(data_dir).get("task"))
+    meta = read_meta(data_dir)
+    record_training_data(out, data_dir, meta.get("task"), scene_options(meta.get("task_config") or {}))
     bar = ProgressBar(config.num_steps)
     with open(os.path.join(out, "metrics.jsonl"), "a" if resume else "w") as metrics:
         def progress(record):
@@ -278,14 +283,16 @@ def curve_epochs(text: str | None) -> tuple[float, ...]:
     return tuple(sorted(set(epochs)))
 
 
-def cache_mismatch(meta: dict, episodes: int, task_config: dict) -> str | None:
+def cache_mismatch(meta: dict, episodes: int, task_config: dict, defaults: dict | None = None) -> str | None:
     """Why a cached dataset's ``meta.json`` cannot serve (too few episodes, or collected with
-    another task configuration: the fields that differ), or None if it can."""
+    another task configuration: the fields that differ), or None if it can. A field the cached
+    record lacks (written before the field existed) is taken to hold its value in ``defaults``."""
     if meta.get("succeeded", 0) < episodes:
         return f"it holds {meta.get('succeeded', 0)} of the {episodes} demonstrations"
     cached = meta.get("task_config")
     if cached is None:
         return "its meta.json does not record the task configuration it was collected with"
+    cached = {**(defaults or {}), **cached}
     changed = sorted(k for k in task_config.keys() | cached.keys() if cached.get(k) != task_config.get(k))
     if changed:
         return "the task configuration changed since: " + ", ".join(
@@ -293,17 +300,20 @@ def cache_mismatch(meta: dict, episodes: int, task_config: dict) -> str | None:
     return None
 
 
-def task_dataset(task: str, data_root: str, seed: int, image_size: int, episodes: int) -> str:
-    """The dataset folder ``<data_root>/<task>_<image_size>px_seed<seed>`` of ``episodes``
-    demonstrations of the sim ``task``: collected now unless a complete one of the same task
-    configuration is cached there."""
+def task_dataset(task: str, data_root: str, seed: int, image_size: int, episodes: int,
+                 global_camera_tilt: float = 0.0) -> str:
+    """The dataset folder ``<data_root>/<task>_<image_size>px[_tilt<T>]_seed<seed>`` of
+    ``episodes`` demonstrations of the sim ``task`` (the global camera tilted ``T`` degrees, if
+    not 0): collected now unless a complete one of the same task configuration is cached there."""
     from tfdp_jax.data.collect import collect_demos
     from tfdp_jax.sim.demos import config_record
 
-    data_dir = os.path.join(data_root, f"{task}_{image_size}px_seed{seed}")
+    tilt = f"_tilt{global_camera_tilt:g}" if global_camera_tilt else ""
+    data_dir = os.path.join(data_root, f"{task}_{image_size}px{tilt}_seed{seed}")
+    task_config = TASKS[task].config_class(image_size=image_size, global_camera_tilt_deg=global_camera_tilt)
     if os.path.exists(os.path.join(data_dir, "meta.json")):
-        reason = cache_mismatch(read_meta(data_dir), episodes,
-                                config_record(TASKS[task].config_class(image_size=image_size)))
+        reason = cache_mismatch(read_meta(data_dir), episodes, config_record(task_config),
+                                config_record(TASKS[task].config_class()))
         if reason is None:
             print(f"using the cached demonstrations in {data_dir}", file=sys.stderr)
             return data_dir
@@ -318,7 +328,7 @@ def task_dataset(task: str, data_root: str, seed: int, image_size: int, episodes
 
     try:
         meta = collect_demos(task, episodes, data_dir, seed=seed, image_size=image_size,
-                             progress=progress)
+                             progress=progress, global_camera_tilt_deg=global_camera_tilt)
     finally:
         bar.close()
     if meta["succeeded"] < episodes:
@@ -350,6 +360,7 @@ class SnapshotEvaluation:
 
     def __call__(self, epochs: float, policy, state, out: str, final: bool) -> None:
         from experiments.evaluate import PolicyEvaluator, with_sampler
+        from tfdp_jax.training import recorded_scene
 
         options = self.options
         if self.evaluator is None:
@@ -359,7 +370,7 @@ class SnapshotEvaluation:
             # out, so that a resumed or repeated run reuses the compiled evaluation.
             self.evaluator = PolicyEvaluator(
                 policy, options.seeds, task=self.task, max_steps=options.max_steps,
-                show_bar=sys.stderr.isatty(),
+                scene=recorded_scene(out), show_bar=sys.stderr.isatty(),
                 progress=lambda message: print(message, file=sys.stderr, flush=True))
         step = int(state.step)
         folder = (options.out or out) if final else os.path.join(out, "curve", f"epoch_{epochs:g}")
@@ -390,20 +401,22 @@ def run(args: argparse.Namespace) -> tuple[int, dict | None]:
     return run_job(policy, config, run_folder(args), task=args.task, data=args.data,
                    data_root=args.data_root, image_size=args.image_size, evaluation=evaluation,
                    episodes=args.episodes or (SMOKE_EPISODES if args.preset == "smoke" else None),
-                   resume=args.resume, devices=args.devices)
+                   global_camera_tilt=args.global_camera_tilt, resume=args.resume,
+                   devices=args.devices)
 
 
 def run_job(policy, config, out: str, *, task: str | None = None, data: str | None = None,
             data_root: str = "data", episodes: int | None = None, image_size: int | None = None,
-            evaluation: EvalOptions | None = None, resume: bool = False,
-            devices: int | None = None) -> tuple[int, dict | None]:
+            global_camera_tilt: float = 0.0, evaluation: EvalOptions | None = None,
+            resume: bool = False, devices: int | None = None) -> tuple[int, dict | None]:
     """Trains ``policy`` (a ``PolicyConfig``) with ``config`` (a ``TrainConfig``) into the run
     folder ``out`` and evaluates it: the job of ``python -m experiments.train``, as values.
 
     Args:
       task: the sim task; without ``data`` its demonstrations are collected (``task_dataset``:
-        ``episodes``, default the paper's count, of ``image_size``, default the policy's, with the
-        training seed, cached under ``data_root``).
+        ``episodes``, default the paper's count, of ``image_size``, default the policy's, seen
+        by the global camera tilted ``global_camera_tilt`` degrees, with the training seed, cached
+        under ``data_root``).
       data: a dataset folder to train on instead.
       evaluation: the closed-loop evaluation on ``task`` (None: none).
       resume: continue from the latest checkpoint in ``out`` (a run with nothing left to train
@@ -417,22 +430,23 @@ def run_job(policy, config, out: str, *, task: str | None = None, data: str | No
     try:
         with run_lock(out):  # taken first: a busy or read-only run folder fails at once
             return _run_job(policy, config, out, task=task, data=data, data_root=data_root,
-                            episodes=episodes, image_size=image_size, evaluation=evaluation,
+                            episodes=episodes, image_size=image_size,
+                            global_camera_tilt=global_camera_tilt, evaluation=evaluation,
                             resume=resume, devices=devices)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2, None
 
 
-def _run_job(policy_config, config, out, *, task, data, data_root, episodes, image_size, evaluation,
-             resume, devices) -> tuple[int, dict | None]:
+def _run_job(policy_config, config, out, *, task, data, data_root, episodes, image_size,
+             global_camera_tilt, evaluation, resume, devices) -> tuple[int, dict | None]:
     try:
         if evaluation is not None and task is None:
             raise ValueError("an evaluation needs a sim task (--task)")
         snapshots = SnapshotEvaluation(task, evaluation) if evaluation is not None else None
         data_dir = data or task_dataset(task, data_root, config.seed,
                                         image_size or policy_config.image_size,
-                                        episodes or TASKS[task].demonstrations)
+                                        episodes or TASKS[task].demonstrations, global_camera_tilt)
         _, state, history, out = run_training(
             policy_config, config, out, data_dir, resume=resume, devices=devices,
             evaluation=snapshots, snapshot_epochs=evaluation.epochs if evaluation else ())

@@ -467,4 +467,4 @@ def test_ctrl_c_during_an_evaluation_exits_130_and_writes_nothing(finished_run, 
 
 def test_the_training_data_record_names_the_task(finished_run, dataset_dir):
     with open(os.path.join(finished_run, "training_data.json")) as f:
-        assert json.load(f) == {"data": os.path.abspath(dataset_dir), "task": "keyboard"}
+        assert json.load(f) == {"data": os.path.abspath(dataset_dir), "task": "keyboard", "scene": {}}

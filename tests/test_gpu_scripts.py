@@ -64,6 +64,18 @@ def test_long_without_overrides_keeps_the_gpu_preset_and_resumes_a_started_run(t
     assert train.evaluation_seeds(args) == list(range(24))
 
 
+def test_long_with_a_tilted_camera_collects_and_evaluates_with_it_in_its_own_folder(tmp_path):
+    (argv,) = _run_script(tmp_path, "long", "150", "tfdp_trace", env={"GLOBAL_CAMERA_TILT": "45"})
+    args = _train_args(argv)
+    assert args.global_camera_tilt == 45.0 and args.task == "keyboard"
+    assert args.out == "runs/keyboard_gpu_tfdp_trace_b256_150ep_tilt45"
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    (argv,) = _run_script(plain, "long", "150", "tfdp_trace")
+    assert _train_args(argv).global_camera_tilt == 0.0
+    assert _train_args(argv).out == "runs/keyboard_gpu_tfdp_trace_b256_150ep"
+
+
 def test_parallel_starts_every_spec_with_its_own_log(tmp_path):
     (tmp_path / "runs").mkdir()
     until = int(time.time()) + 60

@@ -44,6 +44,9 @@ def test_results_json_is_consistent_with_its_episodes(smoke_run):
     assert written["sampler"] == "ddpm"
     assert train.SMOKE_EVAL_SEEDS == "1" and written["seeds"] == [0]  # one trial: seed 0
     assert written["max_steps"] == EVAL_STEPS
+    # the demonstrations' scene options (meta.json), recorded by the run and used by its evaluation
+    with open(root / "run" / "training_data.json") as f:
+        assert json.load(f)["scene"] == written["scene"] == {"global_camera_tilt_deg": 0.0}
     episodes = written["episodes"]
     assert [e["seed"] for e in episodes] == written["seeds"]
     assert written["success"] == [e["success"] for e in episodes]

@@ -60,6 +60,11 @@ def test_a_cached_dataset_serves_only_the_same_task_configuration():
     assert train.cache_mismatch(older, 30, config) == "the task configuration changed since: press_depth 0.012 -> 0.025"
     unrecorded = {"succeeded": 30}
     assert "does not record the task configuration" in train.cache_mismatch(unrecorded, 30, config)
+    # a record from before a field existed holds that field's default, not the value asked for
+    tilted, defaults = dict(config, global_camera_tilt_deg=45.0), dict(config, global_camera_tilt_deg=0.0)
+    assert train.cache_mismatch(meta, 30, defaults, defaults) is None
+    assert train.cache_mismatch(meta, 30, tilted, defaults) == (
+        "the task configuration changed since: global_camera_tilt_deg 0.0 -> 45.0")
 
 
 def test_recollecting_into_a_folder_removes_the_older_collections_extra_episodes(tmp_path):

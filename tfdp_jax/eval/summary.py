@@ -14,6 +14,7 @@ import jax
 import numpy as np
 
 from tfdp_jax.eval.rollout import Rollouts
+from tfdp_jax.sim.env import SCENE_OPTIONS
 
 
 def device_description() -> str:
@@ -48,7 +49,7 @@ def summary(rollouts: Rollouts, env, *, task: str, variant: str, sampler: str,
     """A dict for ``results.json``.
 
     Keys: task, variant, sampler, sampler_steps, disturbance (the env's visual disturbance
-    level, ``EnvConfig.disturbance``), device (``device_description``), seeds, success
+    level, ``EnvConfig.disturbance``), scene (the env's ``SCENE_OPTIONS``), device (``device_description``), seeds, success
     (one bool per seed), success_rate (= mean(success)), stage (per seed), max_steps, episodes (per
     seed: seed, success, stage, events (names when the task names them), steps, failure), failures
     (count per reason), compile_seconds, run_seconds.
@@ -72,6 +73,7 @@ def summary(rollouts: Rollouts, env, *, task: str, variant: str, sampler: str,
     return {
         "task": task, "variant": variant, "sampler": sampler, "sampler_steps": sampler_steps,
         "disturbance": env.config.disturbance,
+        "scene": {name: getattr(env.config, name) for name in SCENE_OPTIONS},
         "device": device_description(),
         "seeds": seeds, "success": success, "success_rate": float(np.mean(success)),
         "stage": stage, "max_steps": env.max_steps, "episodes": episodes, "failures": failures,

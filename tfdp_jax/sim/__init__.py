@@ -4,8 +4,9 @@
 the tasks and what is known about them are registered in ``tfdp_jax.sim.tasks.TASKS``.
 """
 
-from tfdp_jax.sim.env import MAX_EVENTS, Env, EnvConfig, State
+from tfdp_jax.sim.env import MAX_EVENTS, SCENE_OPTIONS, Env, EnvConfig, State, scene_options
 from tfdp_jax.sim.expert import Plan
 from tfdp_jax.sim.tasks import TASKS, TaskSpec, make_env
 
-__all__ = ["Env", "EnvConfig", "State", "Plan", "MAX_EVENTS", "TASKS", "TaskSpec", "make_env"]
+__all__ = ["Env", "EnvConfig", "State", "Plan", "MAX_EVENTS", "SCENE_OPTIONS", "TASKS", "TaskSpec", "make_env",
+           "scene_options"]

@@ -58,6 +58,9 @@ class EnvConfig:
       home_tolerance: how near home (m) the TCP must end (``Env.sequence_then_home``).
       disturbance: the visual disturbance level, for evaluation (0: none;
         ``tfdp_jax.sim.disturbance.LEVELS``).
+      global_camera_tilt_deg: the global camera's tilt from straight down, towards the side of
+        the table away from the robot (``scene.global_camera``; 0: straight down). A scene
+        option (``SCENE_OPTIONS``): a policy is evaluated with its demonstrations' value.
     """
 
     max_steps: int = 180
@@ -69,6 +72,18 @@ class EnvConfig:
     controller: control.ControllerConfig = control.ControllerConfig()
     home_tolerance: float = 0.03
     disturbance: int = 0
+    global_camera_tilt_deg: float = 0.0
+
+
+SCENE_OPTIONS = ("global_camera_tilt_deg",)
+"""The ``EnvConfig`` fields that change what the cameras see of the same scene: the trained
+policy's evaluation must use its demonstrations' values (``scene_options``)."""
+
+
+def scene_options(task_config: dict) -> dict:
+    """The ``SCENE_OPTIONS`` a dataset's ``meta.json`` ``task_config`` record holds (a record
+    written before an option existed lacks it: the default applies)."""
+    return {name: task_config[name] for name in SCENE_OPTIONS if name in task_config}
 
 
 @struct.dataclass
@@ -161,7 +176,8 @@ class Env(abc.ABC):
             raise ValueError(f"disturbance must be one of {levels}, got {config.disturbance!r}")
         self.config = config
         self.mj_model = scene.build_model(objects_xml + disturbance_lib.scene_xml(config.disturbance),
-                                          timestep=timestep)
+                                          timestep=timestep,
+                                          global_camera_spec=scene.global_camera(config.global_camera_tilt_deg))
         self.distractors = (disturbance_lib.Distractors.from_model(self.mj_model, config.disturbance)
                             if config.disturbance else None)
         self.mjx_model = mjx.put_model(self.mj_model)

@@ -1,7 +1,8 @@
 """TrainState, the pmapped train step, orbax checkpoints and the training loop."""
 
 from tfdp_jax.training.checkpoint import (RunFolderError, checkpoint_manager, load_trained_policy,
-                                          read_run_files, record_training_data, recorded_task,
+                                          read_run_files, record_training_data, recorded_scene,
+                                          recorded_task,
                                           recorded_training_data, refuse_existing_run, restore_latest,
                                           restore_state,
                                           run_lock, save_state, write_run_files)
@@ -16,7 +17,7 @@ __all__ = [
     "CheckpointWriteError", "Hyperparameters", "NonFiniteLossError", "RunFolderError", "TrainConfig", "TrainState", "checkpoint_manager", "create_train_state",
     "ema_decay", "ema_update", "example_keys", "learning_rate_schedule", "load_trained_policy",
     "make_optimizer", "make_train_step", "read_run_files", "record_training_data",
-    "recorded_task", "recorded_training_data", "refuse_existing_run", "replicate", "restore_latest", "restore_state",
+    "recorded_scene", "recorded_task", "recorded_training_data", "refuse_existing_run", "replicate", "restore_latest", "restore_state",
     "run_lock", "save_state",
     "train", "write_run_files",
 ]

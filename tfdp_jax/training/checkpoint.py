@@ -5,7 +5,8 @@
       normalizer.json      the ranges fitted on the training data
       train_config.json    TrainConfig
       training_data.json   {"data": the absolute path of the dataset folder it trained on,
-                            "task": the sim task of its meta.json, or null}
+                            "task": the sim task of its meta.json, or null,
+                            "scene": the scene options its demonstrations were collected with}
                            (written by ``experiments.train``; read by ``experiments.open_loop``
                            and ``experiments.evaluate``)
       checkpoints/<step>/  the TrainState at that step (orbax; written atomically: a temporary
@@ -114,11 +115,14 @@ def read_run_files(out_dir: str) -> tuple[Policy, TrainConfig]:
     return policy, TrainConfig.from_json(read(TRAIN_CONFIG))
 
 
-def record_training_data(out_dir: str, data_dir: str, task: str | None = None) -> None:
-    """Writes ``training_data.json``: where the run's demonstrations are (an absolute path) and
-    their sim task (None for data from elsewhere)."""
+def record_training_data(out_dir: str, data_dir: str, task: str | None = None,
+                         scene: dict | None = None) -> None:
+    """Writes ``training_data.json``: where the run's demonstrations are (an absolute path), their
+    sim task (None for data from elsewhere) and the scene options they were collected with
+    (``tfdp_jax.sim.scene_options``), which the run's evaluations must use."""
     os.makedirs(out_dir, exist_ok=True)
-    write_json(os.path.join(out_dir, TRAINING_DATA), {"data": os.path.abspath(data_dir), "task": task})
+    write_json(os.path.join(out_dir, TRAINING_DATA),
+               {"data": os.path.abspath(data_dir), "task": task, "scene": dict(scene or {})})
 
 
 def _training_record(out_dir: str) -> dict:
@@ -137,6 +141,11 @@ def recorded_training_data(out_dir: str) -> str | None:
 def recorded_task(out_dir: str) -> str | None:
     """The sim task ``training_data.json`` names, or None if the run did not record one."""
     return _training_record(out_dir).get("task")
+
+
+def recorded_scene(out_dir: str) -> dict:
+    """The scene options ``training_data.json`` records ({} if none: the task's defaults)."""
+    return dict(_training_record(out_dir).get("scene") or {})
 
 
 def checkpoint_manager(out_dir: str, config: TrainConfig) -> ocp.CheckpointManager:

@@ -2,8 +2,9 @@
 
 World frame = robot base frame; the table top is the plane ``z = 0`` and the workspace (about
 50 cm wide in y and 25 cm deep in x, as the paper's) lies in front of the robot around ``x = 0.5``.
-Cameras: ``global`` looks straight down at the workspace from above, ``side`` looks across it from
-the robot's right; ``wrist`` rides on the hand (see ``fr3``).
+Cameras: ``global`` looks straight down at the workspace from above (or, tilted by
+``global_camera``, at an angle from in front of it), ``side`` looks across it from the robot's
+right; ``wrist`` rides on the hand (see ``fr3``).
 """
 
 import mujoco
@@ -36,6 +37,33 @@ _MATERIALS = """
 """
 
 
+MAX_GLOBAL_TILT_DEG = 75.0
+
+
+def global_camera(tilt_deg: float = 0.0) -> dict:
+    """The global camera tilted by ``tilt_deg`` from straight down.
+
+    It orbits ``GLOBAL_CAMERA``'s target in the x-z plane, away from the robot (towards +x), at the
+    same distance d = 1.1 m and with the same field of view:
+
+        pos = target + d · (sin θ, 0, cos θ),   looking at the target.
+
+    Seen straight down (θ = 0) a vertical motion, such as a key press, projects to a point; at θ it
+    spans about f · Δz · sin θ / d pixels.
+
+    Raises:
+      ValueError: ``tilt_deg`` outside [0, MAX_GLOBAL_TILT_DEG].
+    """
+    if not 0.0 <= tilt_deg <= MAX_GLOBAL_TILT_DEG:
+        raise ValueError(f"global_camera_tilt_deg must be in [0, {MAX_GLOBAL_TILT_DEG:g}] degrees, "
+                         f"got {tilt_deg!r}")
+    target = np.asarray(GLOBAL_CAMERA["target"], float)
+    distance = float(np.linalg.norm(np.asarray(GLOBAL_CAMERA["pos"]) - target))
+    theta = np.deg2rad(tilt_deg)
+    pos = target + distance * np.array([np.sin(theta), 0.0, np.cos(theta)])
+    return dict(GLOBAL_CAMERA, pos=tuple(float(x) for x in pos))
+
+
 def _camera_xml(name: str, spec: dict) -> str:
     xyaxes = fr3.look_xyaxes(spec["pos"], spec["target"], spec["up"])
     pos = " ".join(f"{x:.6g}" for x in spec["pos"])
@@ -43,13 +71,15 @@ def _camera_xml(name: str, spec: dict) -> str:
     return f'<camera name="{name}" pos="{pos}" xyaxes="{axes}" fovy="{spec["fovy"]}"/>'
 
 
-def scene_xml(objects_xml: str = "", actuators_xml: str = "", timestep: float = 0.02) -> str:
+def scene_xml(objects_xml: str = "", actuators_xml: str = "", timestep: float = 0.02,
+              global_camera_spec: dict = GLOBAL_CAMERA) -> str:
     """The MJCF text of table + FR3 + cameras with ``objects_xml`` added to the worldbody.
 
     Args:
       objects_xml: task bodies (MJCF fragment inside ``<worldbody>``).
       actuators_xml: extra task actuators (MJCF fragment inside ``<actuator>``).
       timestep: physics step (s). Euler integration; joint damping is implicit, so 20 ms is stable.
+      global_camera_spec: the global camera (``GLOBAL_CAMERA``, or ``global_camera(tilt)``).
     """
     return f"""
 <mujoco model="fr3_tabletop">
@@ -63,7 +93,7 @@ def scene_xml(objects_xml: str = "", actuators_xml: str = "", timestep: float = 
     <light name="key_light" pos="0.3 -0.3 1.6" dir="0.15 0.2 -1" directional="true" diffuse="0.8 0.8 0.8"/>
     <geom name="table" type="plane" size="1.0 1.0 0.05" pos="0.3 0 0" material="table"
           contype="{fr3.STATIC_BITS}" conaffinity="0"/>
-    {_camera_xml("global", GLOBAL_CAMERA)}
+    {_camera_xml("global", global_camera_spec)}
     {_camera_xml("side", SIDE_CAMERA)}
     {fr3.arm_body_xml()}
     {objects_xml}
@@ -73,9 +103,10 @@ def scene_xml(objects_xml: str = "", actuators_xml: str = "", timestep: float = 
 """
 
 
-def build_model(objects_xml: str = "", actuators_xml: str = "", timestep: float = 0.02) -> mujoco.MjModel:
+def build_model(objects_xml: str = "", actuators_xml: str = "", timestep: float = 0.02,
+                global_camera_spec: dict = GLOBAL_CAMERA) -> mujoco.MjModel:
     """Compiles ``scene_xml`` into an ``MjModel``."""
-    return mujoco.MjModel.from_xml_string(scene_xml(objects_xml, actuators_xml, timestep))
+    return mujoco.MjModel.from_xml_string(scene_xml(objects_xml, actuators_xml, timestep, global_camera_spec))
 
 
 def home_qpos(model: mujoco.MjModel) -> np.ndarray:
