@@ -49,10 +49,11 @@ def summary(rollouts: Rollouts, env, *, task: str, variant: str, sampler: str,
     """A dict for ``results.json``.
 
     Keys: task, variant, sampler, sampler_steps, disturbance (the env's visual disturbance
-    level, ``EnvConfig.disturbance``), scene (the env's ``SCENE_OPTIONS``), device (``device_description``), seeds, success
-    (one bool per seed), success_rate (= mean(success)), stage (per seed), max_steps, episodes (per
-    seed: seed, success, stage, events (names when the task names them), steps, failure), failures
-    (count per reason), compile_seconds, run_seconds.
+    level, ``EnvConfig.disturbance``), scene (the env's ``SCENE_OPTIONS``), device
+    (``device_description``), seeds, success (one bool per seed), success_rate
+    (= mean(success)), stage (per seed), max_steps, episodes (per seed: seed, success, stage,
+    events (names when the task names them), steps, failure), failures (count per reason),
+    compile_seconds, run_seconds.
     """
     names = event_names(env)
     seeds = np.asarray(rollouts.seeds).tolist()
