@@ -5,12 +5,14 @@
 #   bash benchmarks/gpu_suite.sh OUT train     # train_bench: 4 variants, batch 32/256, f32/bf16
 #   bash benchmarks/gpu_suite.sh OUT short     # about 5 minutes: the FiLM change (film_bench),
 #                                              # DDIM-10 chunk latency, the field at batch 256
+#   bash benchmarks/gpu_suite.sh OUT profile   # about 5 minutes: where a chunk's and a train
+#                                              # step's device time goes, dp and tfdp (profile_bench)
 #
 # Each bench writes OUT/<bench>_<config>.json (the card's name inside) and its log beside it;
 # a bench that overruns its time slot is stopped and the next one runs.
 set -u
-out=${1:?usage: gpu_suite.sh OUT kernels|train}
-part=${2:?usage: gpu_suite.sh OUT kernels|train}
+out=${1:?usage: gpu_suite.sh OUT kernels|train|short|profile}
+part=${2:?usage: gpu_suite.sh OUT kernels|train|short|profile}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 
@@ -33,10 +35,13 @@ case $part in
     bench 130 infer_gpu_ddim infer_bench --variants dp tfdp --samplers ddim --dtypes float32 bfloat16
     bench 90 field_gpu_b256 field_bench --sizes 128 --points 1000 --batches 256
     ;;
+  profile)
+    bench 300 profile_gpu profile_bench --variants dp tfdp --parts chunk train --batch 256 --dtype bfloat16
+    ;;
   train)
     bench 220 train_gpu_b32_f32 train_bench --batch 32 --dtype float32 --steps 10
     bench 150 train_gpu_b32_bf16 train_bench --batch 32 --dtype bfloat16 --steps 10 --variants dp,tfdp
     bench 200 train_gpu_b256_bf16 train_bench --batch 256 --dtype bfloat16 --steps 5 --variants dp,tfdp,dp_histact
     ;;
-  *) echo "unknown part $part (kernels, train or short)" >&2; exit 2 ;;
+  *) echo "unknown part $part (kernels, train, short or profile)" >&2; exit 2 ;;
 esac

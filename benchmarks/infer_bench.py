@@ -54,16 +54,25 @@ def observation(image_size: int, rng: jax.Array) -> dict:
     return obs
 
 
-def bench(variant: str, sampler: str, dtype: str, args) -> dict:
-    runner, camera = make_runner(variant, sampler, dtype, args.image_size)
+def replanning_state(variant: str, sampler: str, dtype: str, image_size: int):
+    """(runner, state, obs): the policy with random weights in a state mid-episode (100 trace
+    points) that re-plans at its next step, and an observation for that step."""
+    runner, camera = make_runner(variant, sampler, dtype, image_size)
     state = runner.init(camera, EPISODE_STEPS)
-    # A state mid-episode (100 trace points) that re-plans at its next step.
-    obs = observation(args.image_size, jax.random.key(1))
+    obs = observation(image_size, jax.random.key(1))
     warm = jax.jit(lambda r, s, o: r.frame(s, o)[1])
     for _ in range(100):
         state = warm(runner, state, obs)
-    state = state.replace(step=jnp.zeros((), jnp.int32))
-    step = jax.jit(lambda r, s, o, k: r.step(s, o, k)[0])
+    return runner, state.replace(step=jnp.zeros((), jnp.int32)), obs
+
+
+replanning_step = jax.jit(lambda runner, state, obs, rng: runner.step(state, obs, rng)[0])
+"""One ``Runner.step`` that re-plans, returning the actions."""
+
+
+def bench(variant: str, sampler: str, dtype: str, args) -> dict:
+    runner, state, obs = replanning_state(variant, sampler, dtype, args.image_size)
+    step = replanning_step
     frame = jax.jit(lambda r, s, o: r.frame(s, o)[0])
     rng = jax.random.key(2)
     row = {"variant": variant, "sampler": sampler, "dtype": dtype, "image_size": args.image_size}

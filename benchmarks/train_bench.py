@@ -70,20 +70,25 @@ def card_peak_flops(device, dtype: str) -> float | None:
     return None
 
 
-def bench_variant(variant, args, dataset, devices) -> dict:
+def compiled_step(variant: str, args, dataset, devices):
+    """(compiled step, its inputs (state, data, normalizer, hyperparameters), compile seconds,
+    policy): ``variant`` with ``args.preset``'s networks, ``args.dtype`` and ``args.sampler``, at
+    global batch ``args.batch`` over ``devices``."""
     policy_config = dataclasses.replace(PRESETS[args.preset].policy, variant=variant, dtype=args.dtype,
                                         sampler=args.sampler)
     policy = Policy.for_dataset(policy_config, dataset)
     config = TrainConfig(batch_size=args.batch, num_steps=10_000)
-    state = replicate(create_train_state(policy, config), devices)
-    data = replicate(dataset, devices)
-    normalizer = replicate(policy.normalizer, devices)
-    hyperparameters = replicate(Hyperparameters.of(config), devices)
+    inputs = (replicate(create_train_state(policy, config), devices), replicate(dataset, devices),
+              replicate(policy.normalizer, devices), replicate(Hyperparameters.of(config), devices))
     step = make_train_step(policy.config, policy.action_dim, config.batch_size, devices)
-
     start = time.perf_counter()
-    compiled = step.lower(state, data, normalizer, hyperparameters).compile()
-    compile_s = time.perf_counter() - start
+    compiled = step.lower(*inputs).compile()
+    return compiled, inputs, time.perf_counter() - start, policy
+
+
+def bench_variant(variant, args, dataset, devices) -> dict:
+    compiled, (state, data, normalizer, hyperparameters), compile_s, policy = compiled_step(
+        variant, args, dataset, devices)
     state, metrics = compiled(state, data, normalizer, hyperparameters)
     jax.block_until_ready(metrics)
     start = time.perf_counter()
