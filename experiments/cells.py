@@ -34,6 +34,7 @@ from collections.abc import Iterable, Sequence
 
 from tfdp_jax.diffusion import KINDS
 from tfdp_jax.policy import VARIANTS
+from tfdp_jax.sim.env import SCENE_OPTIONS, EnvConfig
 
 TABLES = ("1", "2", "q3", "q4")
 TABLE_I_VARIANTS = VARIANTS
@@ -117,13 +118,17 @@ def cell_folder(out: str, cell: Cell, disturbance: int = 0) -> str:
     return os.path.join(folder, f"disturbed_{disturbance}") if disturbance else folder
 
 
-def finished_results(folder: str, seeds: Sequence[int], disturbance: int = 0) -> dict | None:
+def finished_results(folder: str, seeds: Sequence[int], disturbance: int = 0,
+                     scene: dict | None = None) -> dict | None:
     """The ``results.json`` in ``folder`` if it holds the evaluation of ``seeds`` at
-    ``disturbance``, else None."""
+    ``disturbance`` in ``scene`` (scene options, ``tfdp_jax.sim.SCENE_OPTIONS``; unnamed ones,
+    and those a results file from before them lacks, at their defaults), else None."""
     path = os.path.join(folder, RESULTS)
     if not os.path.exists(path):
         return None
     with open(path) as f:
         results = json.load(f)
-    same = results.get("seeds") == list(seeds) and results.get("disturbance", 0) == disturbance
+    defaults = {name: getattr(EnvConfig(), name) for name in SCENE_OPTIONS}
+    same = (results.get("seeds") == list(seeds) and results.get("disturbance", 0) == disturbance
+            and {**defaults, **results.get("scene", {})} == {**defaults, **(scene or {})})
     return results if same else None

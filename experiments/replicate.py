@@ -21,8 +21,8 @@ again continues where it stopped. ``--cells`` picks cells by glob patterns ('key
 '*/tfdp/ddim', 'drawers/dp'), so that the work can be spread over several sessions into one
 ``--out``; ``--dry-run`` lists the cells and which are finished, and runs nothing.
 
-Writes into ``--out`` (default ``runs/replicate_<preset>``): ``runs/<task>/<variant>_<sampler>/``
-(the training runs), ``cells/<task>/<variant>/<core>/`` (``results.json``, ``paths.npz``, and
+Writes into ``--out`` (default ``runs/replicate_<preset>``, ``..._tilt<DEG>`` with
+``--global-camera-tilt``): ``runs/<task>/<variant>_<sampler>/`` (the training runs), ``cells/<task>/<variant>/<core>/`` (``results.json``, ``paths.npz``, and
 ``disturbed_<L>/`` for Table 2), then ``tables.md`` and ``tables.json`` (every cell of the tables,
 'not run' where a cell has no results yet; ``experiments.tables``) and ``fig4_<task>.png`` (DP
 beside TF-DP, ``experiments.figures``; skipped with one line without matplotlib). The recipe flags
@@ -64,7 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the evaluation episodes' time limit in control steps (default: the task's)")
     parser.add_argument("--bench-dir", default=os.path.join("benchmarks", "results"),
                         help="the benchmark JSON that Q3 reads")
-    parser.add_argument("--out", default=None, help="default: runs/replicate_<preset>")
+    parser.add_argument("--out", default=None,
+                        help="default: runs/replicate_<preset>, with _tilt<DEG> for a tilted camera")
     parser.add_argument("--dry-run", action="store_true",
                         help="list the cells and which are finished; run nothing, write nothing")
     train.add_recipe_flags(parser)
@@ -89,13 +90,18 @@ def tables_core(args: argparse.Namespace) -> str:
     return train.build_configs(argparse.Namespace(**vars(args), variant="tfdp", sampler=None))[0].sampler
 
 
+def scene(args: argparse.Namespace) -> dict:
+    """The scene options of the cells' demonstrations and evaluations."""
+    return {"global_camera_tilt_deg": args.global_camera_tilt}
+
+
 def status(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> str:
     """'finished', or what is left of the cell."""
     left = []
-    if cells.finished_results(cells.cell_folder(args.out, cell), seeds) is None:
+    if cells.finished_results(cells.cell_folder(args.out, cell), seeds, scene=scene(args)) is None:
         left.append("clean")
     if disturbed and cells.finished_results(cells.cell_folder(args.out, cell, args.disturbance), seeds,
-                                            args.disturbance) is None:
+                                            args.disturbance, scene(args)) is None:
         left.append(f"disturbed_{args.disturbance}")
     if not left:
         return "finished"
@@ -111,18 +117,19 @@ def run_cell(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> int:
     clean_folder = cells.cell_folder(args.out, cell)
     policy, config = cell_configs(args, cell, core)
     sampler = None if cell.core == policy.sampler else cell.core  # the other of ddpm / ddim
-    if cells.finished_results(clean_folder, seeds) is None:
+    if cells.finished_results(clean_folder, seeds, scene=scene(args)) is None:
         print(f"== {cell.name}: training {run}, evaluating into {clean_folder}", file=sys.stderr, flush=True)
         evaluation = train.EvalOptions(tuple(seeds), sampler=sampler, max_steps=args.eval_max_steps,
                                        out=clean_folder)
         episodes = args.episodes or (train.SMOKE_EPISODES if args.preset == "smoke" else None)
         code, _ = train.run_job(policy, config, run, task=cell.task, data_root=args.data_root,
-                                episodes=episodes, image_size=args.image_size, evaluation=evaluation,
+                                episodes=episodes, image_size=args.image_size,
+                                global_camera_tilt=args.global_camera_tilt, evaluation=evaluation,
                                 resume=True, devices=args.devices)
         if code != 0:
             return code
     folder = cells.cell_folder(args.out, cell, args.disturbance)
-    if disturbed and cells.finished_results(folder, seeds, args.disturbance) is None:
+    if disturbed and cells.finished_results(folder, seeds, args.disturbance, scene(args)) is None:
         print(f"== {cell.name}: evaluating {run} at disturbance {args.disturbance} into {folder}",
               file=sys.stderr, flush=True)
         code, _ = evaluate.exit_code(
@@ -139,9 +146,10 @@ def write_tables(args, tables, tasks, core, seeds) -> str:
     """Writes tables.md and tables.json of every cell of ``tables`` found finished in --out, then
     the figures; returns the markdown."""
     every = cells.plan(tables, tasks, core)
-    clean = {c.name: r for c in every if (r := cells.finished_results(cells.cell_folder(args.out, c), seeds))}
+    clean = {c.name: r for c in every
+             if (r := cells.finished_results(cells.cell_folder(args.out, c), seeds, scene=scene(args)))}
     disturbed = {c.name: r for c in every if every[c] and (r := cells.finished_results(
-        cells.cell_folder(args.out, c, args.disturbance), seeds, args.disturbance))}
+        cells.cell_folder(args.out, c, args.disturbance), seeds, args.disturbance, scene(args)))}
     benchmarks = read_benchmarks(args.bench_dir) if "q3" in tables else {}
     markdown = tables_markdown(tables, clean, disturbed, tasks, core, args.disturbance, benchmarks,
                                args.bench_dir)
@@ -194,7 +202,8 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    args.out = args.out or os.path.join("runs", f"replicate_{args.preset}")
+    tilt = f"_tilt{args.global_camera_tilt:g}" if args.global_camera_tilt else ""
+    args.out = args.out or os.path.join("runs", f"replicate_{args.preset}{tilt}")
     width = max((len(c.name) for c in chosen), default=0)
     lines = [f"{c.name:<{width}}  {status(args, c, planned[c], core, seeds)}" for c in chosen]
     finished = sum(line.endswith("finished") for line in lines)

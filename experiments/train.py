@@ -152,8 +152,21 @@ def default_preset() -> str:
     return "quick" if jax.default_backend() == "cpu" else "gpu"
 
 
+TASK_ONLY = ("episodes", "image_size", "global_camera_tilt", "data_root", "eval_seeds",
+             "eval_sampler", "sample_steps", "eval_max_steps", "eval_epochs")
+"""The flags of the "with --task" group: what --data's demonstrations already fix, or the
+evaluation that only a sim task has."""
+
+
 def parse_args(argv=None) -> argparse.Namespace:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.data is not None:
+        given = [f"--{dest.replace('_', '-')}" for dest in TASK_ONLY
+                 if getattr(args, dest) != parser.get_default(dest)]
+        if given:
+            parser.error(f"{', '.join(given)} apply only with --task: with --data the dataset "
+                         "fixes its demonstrations and cameras, and no sim task evaluates the run")
     if args.preset is None:
         args.preset = default_preset()
         print(f"preset {args.preset!r} (JAX backend {jax.default_backend()}; --preset chooses)",

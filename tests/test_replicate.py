@@ -144,6 +144,22 @@ def test_results_of_other_seeds_do_not_count_as_finished(tmp_path, monkeypatch):
                         "--eval-seeds", "4", "--out", str(tmp_path)])
 
 
+def test_results_of_another_camera_do_not_count_as_finished_and_the_tilt_reaches_the_job(tmp_path,
+                                                                                          monkeypatch):
+    write_cell(str(tmp_path), "keyboard/tfdp/ddim", [WIN] * 3)  # no scene: the straight-down camera
+    jobs = []
+
+    def job(*_, **kwargs):
+        jobs.append(kwargs["global_camera_tilt"])
+        return 1, None
+
+    monkeypatch.setattr(train, "run_job", job)
+    flags = ["--tables", "1", "--cells", "keyboard/tfdp", "--preset", "quick", "--eval-seeds", "3",
+             "--out", str(tmp_path)]
+    assert replicate.main(flags + ["--global-camera-tilt", "0"]) == 0 and jobs == []
+    assert replicate.main(flags + ["--global-camera-tilt", "45"]) == 1 and jobs == [45.0]
+
+
 def test_a_cell_with_its_clean_results_is_only_evaluated_disturbed(tmp_path, monkeypatch):
     out = str(tmp_path)
     write_cell(out, "keyboard/tfdp/ddim", [WIN, WIN])

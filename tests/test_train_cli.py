@@ -106,3 +106,12 @@ def test_the_help_gives_each_presets_real_run_length():
     gpu, paper = PRESETS["gpu"].train, PRESETS["paper"].train
     assert gpu.epochs is not None and paper.epochs is None  # one preset of each kind
     assert f"gpu {gpu.epochs:g} epochs" in text and f"paper {paper.num_steps} steps" in text
+
+
+def test_the_task_only_flags_are_refused_with_data(capsys):
+    assert train.parse_args(["--data", "d", "--preset", "smoke"]).data == "d"
+    for flags, named in [(["--global-camera-tilt", "45"], "--global-camera-tilt"),
+                         (["--eval-seeds", "0-3", "--image-size", "64"], "--image-size, --eval-seeds")]:
+        with pytest.raises(SystemExit):
+            train.parse_args(["--data", "d", "--preset", "smoke", *flags])
+        assert f"{named} apply only with --task" in capsys.readouterr().err
