@@ -22,8 +22,9 @@ again continues where it stopped. ``--cells`` picks cells by glob patterns ('key
 ``--out``; ``--dry-run`` lists the cells and which are finished, and runs nothing.
 
 Writes into ``--out`` (default ``runs/replicate_<preset>``, ``..._tilt<DEG>`` with
-``--global-camera-tilt``): ``runs/<task>/<variant>_<sampler>/`` (the training runs), ``cells/<task>/<variant>/<core>/`` (``results.json``, ``paths.npz``, and
-``disturbed_<L>/`` for Table 2), then ``tables.md`` and ``tables.json`` (every cell of the tables,
+``--global-camera-tilt``): ``runs/<task>/<variant>_<sampler>/`` (the training runs),
+``cells/<task>/<variant>/<core>/`` (``results.json``, ``paths.npz``, and ``disturbed_<L>/`` for
+Table 2), then ``tables.md`` and ``tables.json`` (every cell of the tables,
 'not run' where a cell has no results yet; ``experiments.tables``) and ``fig4_<task>.png`` (DP
 beside TF-DP, ``experiments.figures``; skipped with one line without matplotlib). The recipe flags
 (``--epochs 150 --dtype bfloat16 --batch-size 256``, ``--set policy.n_action_steps=8``, ...) apply
