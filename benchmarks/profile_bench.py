@@ -119,22 +119,26 @@ def summarise(ops: list[dict], calls: int, wall_ms: float, top: int) -> dict:
 
 
 def chunk_call(variant: str, args):
+    """(call, compile seconds) of one re-planning chunk."""
     runner, state, obs = infer_bench.replanning_state(variant, "ddim", args.chunk_dtype, args.image_size)
     rng = jax.random.key(2)
-    return lambda: infer_bench.replanning_step(runner, state, obs, rng)
+    call = lambda: infer_bench.replanning_step(runner, state, obs, rng)
+    return call, compile_seconds(call)
 
 
 def train_call(variant: str, args, dataset):
+    """(call, compile seconds) of one train step, run once."""
     devices = jax.local_devices()[:1]
     settings = types.SimpleNamespace(preset=args.preset, dtype=args.dtype, sampler="ddpm", batch=args.batch)
-    compiled, inputs, _, _ = train_bench.compiled_step(variant, settings, dataset, devices)
+    compiled, inputs, compile_s, _ = train_bench.compiled_step(variant, settings, dataset, devices)
     state = [inputs[0]]
 
     def call():  # the step donates its state: carry the new one
         state[0], metrics = compiled(state[0], *inputs[1:])
         return metrics
 
-    return call
+    jax.block_until_ready(call())
+    return call, compile_s
 
 
 def format_part(row: dict) -> str:
@@ -176,8 +180,10 @@ def main(argv=None) -> int:
     rows = []
     for part in args.parts:
         for variant in args.variants:
-            call = chunk_call(variant, args) if part == "chunk" else train_call(variant, args, dataset)
-            compile_s = compile_seconds(call)
+            if part == "chunk":
+                call, compile_s = chunk_call(variant, args)
+            else:
+                call, compile_s = train_call(variant, args, dataset)
             wall_ms = 1e3 * time_call(call, rounds=3)["median"]
             row = {"variant": variant, "part": part, "compile_s": compile_s,
                    **summarise(profile(call, args.calls), args.calls, wall_ms, args.top)}

@@ -87,3 +87,12 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         if action.default is None or "default:" in (action.help or ""):
             return action.help
         return super()._get_help_string(action)
+
+
+def check_tilt(parser: argparse.ArgumentParser, tilt: float) -> None:
+    """Exits with a usage error unless ``tilt`` (--global-camera-tilt, degrees) is in
+    [0, ``tfdp_jax.sim.robot.scene.MAX_GLOBAL_TILT_DEG``]."""
+    from tfdp_jax.sim.robot.scene import MAX_GLOBAL_TILT_DEG
+
+    if not 0 <= tilt <= MAX_GLOBAL_TILT_DEG:
+        parser.error(f"--global-camera-tilt must be in [0, {MAX_GLOBAL_TILT_DEG:g}] degrees, got {tilt:g}")

@@ -14,6 +14,7 @@ import sys
 
 import numpy as np
 
+from experiments.cli import check_tilt
 from experiments.compilation_cache import use_compilation_cache
 from tfdp_jax.sim import TASKS
 from tfdp_jax.sim.robot.scene import MAX_GLOBAL_TILT_DEG
@@ -40,9 +41,7 @@ def parse_args(argv=None):
         args.episodes = TASKS[args.task].demonstrations
     if args.episodes < 1 or (args.batch_size or 1) < 1 or args.image_size < 1:
         parser.error("--episodes, --batch-size and --image-size must be positive")
-    if not 0 <= args.global_camera_tilt <= MAX_GLOBAL_TILT_DEG:
-        parser.error(f"--global-camera-tilt must be in [0, {MAX_GLOBAL_TILT_DEG:g}] degrees, "
-                     f"got {args.global_camera_tilt:g}")
+    check_tilt(parser, args.global_camera_tilt)
     args.out = args.out or os.path.join("data", args.task)
     return args
 

@@ -16,8 +16,8 @@
 #       (`experiments.train --global-camera-tilt`, folder ..._tilt45). A run folder that exists is
 #       resumed, so a run cut off by `timeout -s INT` (which checkpoints it) goes on in the next job.
 #   bash experiments/keyboard_gpu.sh parallel UNTIL 'EPOCHS VARIANT BATCH LIMIT [FIELD=VALUE ...]' ...
-#       several `long` runs side by side on the one GPU, each logged to runs/long_<spec>.log and
-#       interrupted (so checkpointed, to be resumed by the same call later) at the Unix time UNTIL.
+#       several `long` runs side by side on the one GPU, each logged to runs/long_<spec>[_tilt<T>].log
+#       and interrupted (so checkpointed, to be resumed by the same call later) at the Unix time UNTIL.
 #       The demonstrations must be collected first (two runs would collect them at once).
 set -uo pipefail
 mode=$1
@@ -30,7 +30,7 @@ if [ "$mode" = long ]; then
     name=${assignment%%=*}
     run="${run}_${name##*.}${assignment#*=}"
   done
-  tilt=${GLOBAL_CAMERA_TILT:-0}
+  tilt=$(printf %g "${GLOBAL_CAMERA_TILT:-0}")
   [ "$tilt" != 0 ] && run="${run}_tilt${tilt}"
   resume=""
   [ -e "$run/training_data.json" ] && resume=--resume
@@ -42,7 +42,8 @@ fi
 if [ "$mode" = parallel ]; then
   until=$2; shift 2
   for spec in "$@"; do
-    timeout -s INT $((until - $(date +%s))) bash "$0" long $spec > "runs/long_${spec// /_}.log" 2>&1 &
+    log="runs/long_${spec// /_}${GLOBAL_CAMERA_TILT:+_tilt$GLOBAL_CAMERA_TILT}.log"
+    timeout -s INT $((until - $(date +%s))) bash "$0" long $spec > "$log" 2>&1 &
   done
   wait
   exit

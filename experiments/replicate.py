@@ -15,9 +15,9 @@ benchmark JSON in ``--bench-dir`` (``experiments.tables.read_benchmarks``) and t
 For each cell in turn it collects the task's demonstrations if they are not cached under
 ``--data-root`` (shared by all cells of the task), trains (``experiments.train.run_job``), evaluates
 clean and, for a Table 2 cell, disturbed, each evaluation's ``results.json`` and ``paths.npz``
-written into the cell's folder as soon as it is done. A cell whose results of the same seeds are
-there is skipped, and an interrupted cell resumes from its last checkpoint, so a replicate run
-again continues where it stopped. ``--cells`` picks cells by glob patterns ('keyboard/*',
+written into the cell's folder as soon as it is done. A cell whose results of the same seeds (and
+the same camera) are there is skipped, and an interrupted cell resumes from its last checkpoint, so
+a replicate run again continues where it stopped. ``--cells`` picks cells by glob patterns ('keyboard/*',
 '*/tfdp/ddim', 'drawers/dp'), so that the work can be spread over several sessions into one
 ``--out``; ``--dry-run`` lists the cells and which are finished, and runs nothing.
 
@@ -39,7 +39,7 @@ import os
 import sys
 
 from experiments import cells, evaluate, train
-from experiments.cli import HelpFormatter, comma_list, parse_seeds, renamed
+from experiments.cli import HelpFormatter, check_tilt, comma_list, parse_seeds, renamed
 from experiments.compilation_cache import use_compilation_cache
 from experiments.evaluate import PATHS
 from experiments.figures import plot_outcome_paths, read_paths
@@ -183,7 +183,9 @@ def write_figures(out: str, tasks, core: str, clean: dict) -> None:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    check_tilt(parser, args.global_camera_tilt)
     use_compilation_cache()
     if args.preset is None:
         args.preset = train.default_preset()

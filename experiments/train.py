@@ -31,7 +31,7 @@ from collections.abc import Sequence
 
 import jax
 
-from experiments.cli import HelpFormatter, by_preset, parse_seeds, renamed
+from experiments.cli import HelpFormatter, by_preset, check_tilt, parse_seeds, renamed
 from experiments.compilation_cache import use_compilation_cache
 from experiments.evaluate import run_evaluation, summary_line
 from experiments.progress import ProgressBar
@@ -43,6 +43,7 @@ from tfdp_jax.policy import VARIANTS
 from tfdp_jax.policy.config import DTYPES
 from tfdp_jax.presets import PRESETS, Preset, override
 from tfdp_jax.sim import scene_options
+from tfdp_jax.sim.robot.scene import MAX_GLOBAL_TILT_DEG
 from tfdp_jax.sim.tasks import TASKS
 from tfdp_jax.training import (CheckpointWriteError, NonFiniteLossError, record_training_data,
                                recorded_training_data, refuse_existing_run, run_lock, train)
@@ -108,7 +109,8 @@ def add_collection_flags(group) -> None:
                        help=f"camera images (default: {_preset_default(lambda p: p.image_size)})")
     group.add_argument("--global-camera-tilt", type=float, default=0.0, metavar="DEG",
                        help="collect with the global camera tilted DEG degrees from straight down "
-                            "(experiments.collect); the evaluations use the same camera")
+                            f"(0 to {MAX_GLOBAL_TILT_DEG:g}; experiments.collect); the evaluations "
+                            "use the same camera")
     group.add_argument("--data-root", default="data", help="where collected demonstrations are cached")
 
 
@@ -155,15 +157,16 @@ def default_preset() -> str:
 TASK_ONLY = ("episodes", "image_size", "global_camera_tilt", "data_root", "eval_seeds",
              "eval_sampler", "sample_steps", "eval_max_steps", "eval_epochs")
 """The flags of the "with --task" group: what --data's demonstrations already fix, or the
-evaluation that only a sim task has."""
+evaluation that only a sim task has (``--eval-seeds none`` may stand beside --data)."""
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = build_parser()
     args = parser.parse_args(argv)
+    check_tilt(parser, args.global_camera_tilt)
     if args.data is not None:
         given = [f"--{dest.replace('_', '-')}" for dest in TASK_ONLY
-                 if getattr(args, dest) != parser.get_default(dest)]
+                 if getattr(args, dest) not in (parser.get_default(dest), "none")]
         if given:
             parser.error(f"{', '.join(given)} apply only with --task: with --data the dataset "
                          "fixes its demonstrations and cameras, and no sim task evaluates the run")
@@ -298,8 +301,9 @@ def curve_epochs(text: str | None) -> tuple[float, ...]:
 
 def cache_mismatch(meta: dict, episodes: int, task_config: dict, defaults: dict | None = None) -> str | None:
     """Why a cached dataset's ``meta.json`` cannot serve (too few episodes, or collected with
-    another task configuration: the fields that differ), or None if it can. A field the cached
-    record lacks (written before the field existed) is taken to hold its value in ``defaults``."""
+    another task configuration: the fields that differ), or None if it can. A field of
+    ``defaults`` that the cached record lacks (written before the field existed) is taken to hold
+    that value; any other missing field counts as changed."""
     if meta.get("succeeded", 0) < episodes:
         return f"it holds {meta.get('succeeded', 0)} of the {episodes} demonstrations"
     cached = meta.get("task_config")
@@ -325,8 +329,8 @@ def task_dataset(task: str, data_root: str, seed: int, image_size: int, episodes
     data_dir = os.path.join(data_root, f"{task}_{image_size}px{tilt}_seed{seed}")
     task_config = TASKS[task].config_class(image_size=image_size, global_camera_tilt_deg=global_camera_tilt)
     if os.path.exists(os.path.join(data_dir, "meta.json")):
-        reason = cache_mismatch(read_meta(data_dir), episodes, config_record(task_config),
-                                config_record(TASKS[task].config_class()))
+        scene_defaults = scene_options(config_record(TASKS[task].config_class()))
+        reason = cache_mismatch(read_meta(data_dir), episodes, config_record(task_config), scene_defaults)
         if reason is None:
             print(f"using the cached demonstrations in {data_dir}", file=sys.stderr)
             return data_dir

@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import signal
+import types
 
 import numpy as np
 import pytest
@@ -336,13 +337,13 @@ def test_ctrl_c_during_training_checkpoints_the_finished_steps(dataset, tmp_path
     assert checkpoint_manager(out, SHORT_RUN).latest_step() == 4
 
 
-@pytest.mark.parametrize("sigints, saved", [(1, 5), (2, 3)])
-def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monkeypatch, sigints, saved):
-    """SIGINTs (Ctrl-C, ``timeout -s INT``) that land after step 5 has taken (donated) the state
-    and before the loop holds the new one. One is held: step 5 finishes and is checkpointed. A
-    second interrupts at once, losing step 5's state and the step-4 state it was given: the run
-    stops without a save, on its last checkpoint (step 3), and says so. Resuming trains only what
-    is left."""
+@pytest.mark.parametrize("sigints, at, saved", [(1, 5, 5), (2, 5, 3), (2, 2, None)])
+def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monkeypatch, sigints, at, saved):
+    """SIGINTs (Ctrl-C, ``timeout -s INT``) that land after step ``at`` has taken (donated) the
+    state and before the loop holds the new one. One is held: the step finishes and is
+    checkpointed. A second interrupts at once, losing that step's state and the state it was
+    given: the run stops without a save, on its last checkpoint (step 3, or none before step 3),
+    and says so. Resuming trains only what is left."""
     make_step = loop.make_train_step
 
     def make_interrupted_step(*args, **kwargs):
@@ -351,7 +352,7 @@ def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monke
         def interrupted_step(*step_args):
             out = step(*step_args)
             calls.append(None)
-            if len(calls) == 5:
+            if len(calls) == at:
                 for _ in range(sigints):
                     os.kill(os.getpid(), signal.SIGINT)
             return out
@@ -363,13 +364,14 @@ def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monke
     with pytest.raises(KeyboardInterrupt):
         train_loop(POLICY, dataset, out, SHORT_RUN, report=said.append)
     assert checkpoint_manager(out, SHORT_RUN).latest_step() == saved
-    assert said == ([] if sigints == 1 else [
-        "a second interrupt stopped step 5 before its state returned: the run stays at its last "
-        "checkpoint (step 3)"])
+    stays = ("no checkpoint was written yet, nothing is saved" if saved is None
+             else f"the run stays at its last checkpoint (step {saved})")
+    assert said == ([] if sigints == 1 else
+                    [f"a second interrupt stopped step {at} before its state returned: {stays}"])
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     monkeypatch.setattr(loop, "make_train_step", make_step)
     _, state, history = train_loop(POLICY, dataset, out, SHORT_RUN, resume=True)
-    np.testing.assert_array_equal(history["step"], np.arange(saved + 1, 7))
+    np.testing.assert_array_equal(history["step"], np.arange((saved or 0) + 1, 7))
     assert int(state.step) == 6
 
 
@@ -380,7 +382,8 @@ def test_ctrl_c_in_the_job_exits_130_and_says_how_to_continue(tmp_path, monkeypa
     monkeypatch.setattr(train, "run_training", interrupted)
     args = train.parse_args(["--data", str(tmp_path), "--preset", "smoke", "--out", str(tmp_path / "run")])
     assert train.run(args) == (130, None)
-    assert "interrupted: the run is saved up to its last checkpoint; continue with --resume" in capsys.readouterr().err
+    said = capsys.readouterr().err
+    assert "interrupted: the run is saved up to its last checkpoint; continue with --resume" in said
 
 
 def test_a_full_disk_stops_training_naming_the_step_and_keeps_the_last_checkpoint(dataset, tmp_path,
@@ -468,3 +471,28 @@ def test_ctrl_c_during_an_evaluation_exits_130_and_writes_nothing(finished_run, 
 def test_the_training_data_record_names_the_task(finished_run, dataset_dir):
     with open(os.path.join(finished_run, "training_data.json")) as f:
         assert json.load(f) == {"data": os.path.abspath(dataset_dir), "task": "keyboard", "scene": {}}
+
+
+class _Built(Exception):
+    """Raised by a stand-in evaluator once it has recorded how it was built."""
+
+
+def test_a_runs_evaluations_use_the_camera_its_demonstrations_were_collected_with(
+        finished_run, dataset_dir, tmp_path, monkeypatch):
+    """Both evaluations of a run, the CLI's and the learning curve's, build their scenes with the
+    scene options training_data.json records (here a tilted global camera)."""
+    run = _copy(finished_run, tmp_path)
+    record_training_data(run, dataset_dir, "keyboard", {"global_camera_tilt_deg": 45.0})
+    scenes = []
+
+    def recording_evaluator(*_, scene=None, **__):
+        scenes.append(scene)
+        raise _Built
+
+    monkeypatch.setattr(evaluate, "PolicyEvaluator", recording_evaluator)
+    with pytest.raises(_Built):
+        evaluate.run_evaluation(run, [0], out_dir=str(tmp_path / "eval"))
+    snapshot = train.SnapshotEvaluation("keyboard", train.EvalOptions(seeds=(0,)))
+    with pytest.raises(_Built):
+        snapshot(1.0, types.SimpleNamespace(config=POLICY), None, run, final=True)
+    assert scenes == [{"global_camera_tilt_deg": 45.0}] * 2

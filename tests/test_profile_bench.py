@@ -47,7 +47,8 @@ def test_ops_are_summed_over_the_streams_only_and_sorted():
 
 
 def test_without_device_ops_the_host_ops_are_counted():
-    rows = profile_bench.op_times(_xspace([], host_events=[_event(2, 0, 7, "fusion.9"), _event(2, 10, 3, "fusion.9")]))
+    host = [_event(2, 0, 7, "fusion.9"), _event(2, 10, 3, "fusion.9")]
+    rows = profile_bench.op_times(_xspace([], host_events=host))
     assert [(r["op"], r["total_ns"], r["count"]) for r in rows] == [("fusion.9", 10_000.0, 2)]
 
 
@@ -57,7 +58,8 @@ def test_the_summary_is_per_call_with_shares_that_add_up():
     summary = profile_bench.summarise(profile_bench.op_times(_xspace(device)), calls=2, wall_ms=0.1, top=1)
     assert summary["device_ms_per_call"] == pytest.approx(0.04)  # 80 us over 2 calls
     assert summary["ops_per_call"] == 2
-    assert summary["categories"]["convolution"] == {"ms_per_call": pytest.approx(0.03), "share": pytest.approx(0.75)}
+    assert summary["categories"]["convolution"] == {"ms_per_call": pytest.approx(0.03),
+                                                    "share": pytest.approx(0.75)}
     assert summary["categories"]["elementwise fusion"]["share"] == pytest.approx(0.25)
     (top,) = summary["top_ops"]
     assert (top["op"], top["launches_per_call"], top["share"]) == ("convolution.4", 1, pytest.approx(0.75))

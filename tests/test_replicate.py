@@ -158,6 +158,8 @@ def test_results_of_another_camera_do_not_count_as_finished_and_the_tilt_reaches
              "--out", str(tmp_path)]
     assert replicate.main(flags + ["--global-camera-tilt", "0"]) == 0 and jobs == []
     assert replicate.main(flags + ["--global-camera-tilt", "45"]) == 1 and jobs == [45.0]
+    with pytest.raises(SystemExit):
+        replicate.main(flags + ["--global-camera-tilt", "-5"])
 
 
 def test_a_cell_with_its_clean_results_is_only_evaluated_disturbed(tmp_path, monkeypatch):

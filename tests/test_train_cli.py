@@ -65,6 +65,9 @@ def test_a_cached_dataset_serves_only_the_same_task_configuration():
     assert train.cache_mismatch(meta, 30, defaults, defaults) is None
     assert train.cache_mismatch(meta, 30, tilted, defaults) == (
         "the task configuration changed since: global_camera_tilt_deg 0.0 -> 45.0")
+    newer = dict(defaults, edge_clearance=0.008)  # missing from the record and not defaulted
+    assert train.cache_mismatch(meta, 30, newer, {"global_camera_tilt_deg": 0.0}) == (
+        "the task configuration changed since: edge_clearance None -> 0.008")
 
 
 def test_recollecting_into_a_folder_removes_the_older_collections_extra_episodes(tmp_path):
@@ -110,8 +113,15 @@ def test_the_help_gives_each_presets_real_run_length():
 
 def test_the_task_only_flags_are_refused_with_data(capsys):
     assert train.parse_args(["--data", "d", "--preset", "smoke"]).data == "d"
+    assert train.parse_args(["--data", "d", "--preset", "smoke", "--eval-seeds", "none"]).eval_seeds == "none"
     for flags, named in [(["--global-camera-tilt", "45"], "--global-camera-tilt"),
                          (["--eval-seeds", "0-3", "--image-size", "64"], "--image-size, --eval-seeds")]:
         with pytest.raises(SystemExit):
             train.parse_args(["--data", "d", "--preset", "smoke", *flags])
         assert f"{named} apply only with --task" in capsys.readouterr().err
+
+
+def test_a_tilt_out_of_range_is_refused_before_anything_runs(capsys):
+    with pytest.raises(SystemExit):
+        train.parse_args(["--task", "keyboard", "--preset", "smoke", "--global-camera-tilt", "80"])
+    assert "--global-camera-tilt must be in [0, 75] degrees, got 80" in capsys.readouterr().err

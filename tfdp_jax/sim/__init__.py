@@ -8,5 +8,5 @@ from tfdp_jax.sim.env import MAX_EVENTS, SCENE_OPTIONS, Env, EnvConfig, State, s
 from tfdp_jax.sim.expert import Plan
 from tfdp_jax.sim.tasks import TASKS, TaskSpec, make_env
 
-__all__ = ["Env", "EnvConfig", "State", "Plan", "MAX_EVENTS", "SCENE_OPTIONS", "TASKS", "TaskSpec", "make_env",
-           "scene_options"]
+__all__ = ["Env", "EnvConfig", "State", "Plan", "MAX_EVENTS", "SCENE_OPTIONS", "TASKS", "TaskSpec",
+           "make_env", "scene_options"]

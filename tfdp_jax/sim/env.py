@@ -175,9 +175,9 @@ class Env(abc.ABC):
         if config.disturbance not in levels:
             raise ValueError(f"disturbance must be one of {levels}, got {config.disturbance!r}")
         self.config = config
+        global_camera = scene.global_camera(config.global_camera_tilt_deg)
         self.mj_model = scene.build_model(objects_xml + disturbance_lib.scene_xml(config.disturbance),
-                                          timestep=timestep,
-                                          global_camera_spec=scene.global_camera(config.global_camera_tilt_deg))
+                                          timestep=timestep, global_camera_spec=global_camera)
         self.distractors = (disturbance_lib.Distractors.from_model(self.mj_model, config.disturbance)
                             if config.disturbance else None)
         self.mjx_model = mjx.put_model(self.mj_model)

@@ -14,10 +14,10 @@ from tfdp_jax.training.state import (Hyperparameters, TrainState, create_train_s
 from tfdp_jax.training.step import example_keys, make_train_step, replicate
 
 __all__ = [
-    "CheckpointWriteError", "Hyperparameters", "NonFiniteLossError", "RunFolderError", "TrainConfig", "TrainState", "checkpoint_manager", "create_train_state",
-    "ema_decay", "ema_update", "example_keys", "learning_rate_schedule", "load_trained_policy",
-    "make_optimizer", "make_train_step", "read_run_files", "record_training_data",
-    "recorded_scene", "recorded_task", "recorded_training_data", "refuse_existing_run", "replicate", "restore_latest", "restore_state",
-    "run_lock", "save_state",
-    "train", "write_run_files",
+    "CheckpointWriteError", "Hyperparameters", "NonFiniteLossError", "RunFolderError", "TrainConfig",
+    "TrainState", "checkpoint_manager", "create_train_state", "ema_decay", "ema_update", "example_keys",
+    "learning_rate_schedule", "load_trained_policy", "make_optimizer", "make_train_step",
+    "read_run_files", "record_training_data", "recorded_scene", "recorded_task",
+    "recorded_training_data", "refuse_existing_run", "replicate", "restore_latest", "restore_state",
+    "run_lock", "save_state", "train", "write_run_files",
 ]

@@ -7,8 +7,8 @@
       training_data.json   {"data": the absolute path of the dataset folder it trained on,
                             "task": the sim task of its meta.json, or null,
                             "scene": the scene options its demonstrations were collected with}
-                           (written by ``experiments.train``; read by ``experiments.open_loop``
-                           and ``experiments.evaluate``)
+                           (written by ``experiments.train``; read by ``experiments.open_loop``,
+                           ``experiments.evaluate`` and the learning curve's evaluations)
       checkpoints/<step>/  the TrainState at that step (orbax; written atomically: a temporary
                            folder renamed when complete), the latest ``keep_checkpoints`` kept
       run.lock             held (``run_lock``) by the process writing into the folder

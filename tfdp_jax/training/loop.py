@@ -238,9 +238,11 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         # a second SIGINT inside a step leaves the donated state deleted: the last checkpoint stands
         intact = not any(leaf.is_deleted() for leaf in jax.tree.leaves(replicated))
         if not intact:
+            last = manager.latest_step()
             (report or _print_to_stderr)(
-                f"a second interrupt stopped step {done + 1} before its state returned: the run stays "
-                f"at its last checkpoint (step {manager.latest_step()})")
+                f"a second interrupt stopped step {done + 1} before its state returned: "
+                + (f"the run stays at its last checkpoint (step {last})" if last is not None
+                   else "no checkpoint was written yet, nothing is saved"))
         if pending:
             log_block(done, save=intact)
         elif intact and done > first_step and manager.latest_step() != done:
