@@ -89,6 +89,17 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
+def add_global_camera_tilt(group) -> None:
+    """The --global-camera-tilt flag of the commands that collect demonstrations (``check_tilt``
+    checks its value)."""
+    from tfdp_jax.sim.robot.scene import MAX_GLOBAL_TILT_DEG
+
+    group.add_argument("--global-camera-tilt", type=float, default=0.0, metavar="DEG",
+                       help="collect with the global camera tilted DEG degrees from straight down, "
+                            f"towards the far side of the table (0 to {MAX_GLOBAL_TILT_DEG:g}); runs "
+                            "trained on those demonstrations are evaluated with the same camera")
+
+
 def check_tilt(parser: argparse.ArgumentParser, tilt: float) -> None:
     """Exits with a usage error unless ``tilt`` (--global-camera-tilt, degrees) is in
     [0, ``tfdp_jax.sim.robot.scene.MAX_GLOBAL_TILT_DEG``]."""

@@ -14,10 +14,9 @@ import sys
 
 import numpy as np
 
-from experiments.cli import check_tilt
+from experiments.cli import add_global_camera_tilt, check_tilt
 from experiments.compilation_cache import use_compilation_cache
 from tfdp_jax.sim import TASKS
-from tfdp_jax.sim.robot.scene import MAX_GLOBAL_TILT_DEG
 from tfdp_jax.data.collect import collect_demos
 
 
@@ -31,10 +30,7 @@ def parse_args(argv=None):
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--batch-size", type=int, default=None,
                         help="episodes per vmapped rollout (default: 8 on a GPU, 1 on the CPU)")
-    parser.add_argument("--global-camera-tilt", type=float, default=0.0, metavar="DEG",
-                        help="tilt the global camera DEG degrees from straight down, towards the "
-                             f"far side of the table (0 to {MAX_GLOBAL_TILT_DEG:g}; default 0). Runs "
-                             "trained on these demonstrations are evaluated with the same camera")
+    add_global_camera_tilt(parser)
     parser.add_argument("--preview", action="store_true", help="write preview.png of episode 0")
     args = parser.parse_args(argv)
     if args.episodes is None:

@@ -31,7 +31,8 @@ from collections.abc import Sequence
 
 import jax
 
-from experiments.cli import HelpFormatter, by_preset, check_tilt, parse_seeds, renamed
+from experiments.cli import (HelpFormatter, add_global_camera_tilt, by_preset, check_tilt, parse_seeds,
+                           renamed)
 from experiments.compilation_cache import use_compilation_cache
 from experiments.evaluate import run_evaluation, summary_line
 from experiments.progress import ProgressBar
@@ -43,7 +44,6 @@ from tfdp_jax.policy import VARIANTS
 from tfdp_jax.policy.config import DTYPES
 from tfdp_jax.presets import PRESETS, Preset, override
 from tfdp_jax.sim import scene_options
-from tfdp_jax.sim.robot.scene import MAX_GLOBAL_TILT_DEG
 from tfdp_jax.sim.tasks import TASKS
 from tfdp_jax.training import (CheckpointWriteError, NonFiniteLossError, record_training_data,
                                recorded_training_data, refuse_existing_run, run_lock, train)
@@ -107,10 +107,7 @@ def add_collection_flags(group) -> None:
                             f"{SMOKE_EPISODES} with --preset smoke)")
     group.add_argument("--image-size", type=int, default=None,
                        help=f"camera images (default: {_preset_default(lambda p: p.image_size)})")
-    group.add_argument("--global-camera-tilt", type=float, default=0.0, metavar="DEG",
-                       help="collect with the global camera tilted DEG degrees from straight down "
-                            f"(0 to {MAX_GLOBAL_TILT_DEG:g}; experiments.collect); the evaluations "
-                            "use the same camera")
+    add_global_camera_tilt(group)
     group.add_argument("--data-root", default="data", help="where collected demonstrations are cached")
 
 

@@ -119,10 +119,6 @@ class _InterruptsBetweenSteps:
             raise KeyboardInterrupt
 
 
-def _print_to_stderr(message: str) -> None:
-    print(message, file=sys.stderr)
-
-
 def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
           config: TrainConfig = TrainConfig(), devices: Sequence[jax.Device] | None = None,
           resume: bool = False, progress: Callable[[dict], None] | None = None,
@@ -158,6 +154,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
       RunFolderError: ``out_dir`` holds checkpoints and ``resume`` is False, or a resumed run's
         configuration differs from the saved one.
     """
+    report = report or (lambda message: print(message, file=sys.stderr))
     devices = list(jax.local_devices() if devices is None else devices)
     config = config.for_frames(dataset.num_frames)
     policy = Policy.for_dataset(policy_config, dataset)
@@ -239,7 +236,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         intact = not any(leaf.is_deleted() for leaf in jax.tree.leaves(replicated))
         if not intact:
             last = manager.latest_step()
-            (report or _print_to_stderr)(
+            report(
                 f"a second interrupt stopped step {done + 1} before its state returned: "
                 + (f"the run stays at its last checkpoint (step {last})" if last is not None
                    else "no checkpoint was written yet, nothing is saved"))
