@@ -7,12 +7,14 @@
 #                                              # DDIM-10 chunk latency, the field at batch 256
 #   bash benchmarks/gpu_suite.sh OUT profile   # about 5 minutes: where a chunk's and a train
 #                                              # step's device time goes, dp and tfdp (profile_bench)
+#   bash benchmarks/gpu_suite.sh OUT latency   # about 8 minutes: short's three benches, then the
+#                                              # profile of tfdp alone (for a call with less time)
 #
 # Each bench writes OUT/<bench>_<config>.json (the card's name inside) and its log beside it;
 # a bench that overruns its time slot is stopped and the next one runs.
 set -u
-out=${1:?usage: gpu_suite.sh OUT kernels|train|short|profile}
-part=${2:?usage: gpu_suite.sh OUT kernels|train|short|profile}
+out=${1:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency}
+part=${2:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 
@@ -38,10 +40,14 @@ case $part in
   profile)
     bench 300 profile_gpu profile_bench --variants dp tfdp --parts chunk train --batch 256 --dtype bfloat16
     ;;
+  latency)
+    bash "$0" "$out" short
+    bench 200 profile_gpu_tfdp profile_bench --variants tfdp --parts chunk train --batch 256 --dtype bfloat16
+    ;;
   train)
     bench 220 train_gpu_b32_f32 train_bench --batch 32 --dtype float32 --steps 10
     bench 150 train_gpu_b32_bf16 train_bench --batch 32 --dtype bfloat16 --steps 10 --variants dp,tfdp
     bench 200 train_gpu_b256_bf16 train_bench --batch 256 --dtype bfloat16 --steps 5 --variants dp,tfdp,dp_histact
     ;;
-  *) echo "unknown part $part (kernels, train, short or profile)" >&2; exit 2 ;;
+  *) echo "unknown part $part (kernels, train, short, profile or latency)" >&2; exit 2 ;;
 esac
