@@ -108,7 +108,8 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command line's options (``argv``: the arguments, default ``sys.argv[1:]``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
                         help="a subset: 128 x 128, T in {100, 300}, batch in {1, 256}")
@@ -121,7 +122,11 @@ def main() -> None:
     parser.add_argument("--min-round-seconds", type=float, default=0.01,
                         help="short rounds: the best one is the least disturbed by other load")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
-    args = parser.parse_args()
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> None:
+    args = parse_args(argv)
     if args.quick:
         args.sizes, args.points, args.batches = [128], [100, 300], [1, 256]
 

@@ -152,7 +152,8 @@ def format_part(row: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command line's options (``argv``: the arguments, default ``sys.argv[1:]``)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--variants", nargs="+", default=["dp", "tfdp"],
                         choices=["dp", "dp_histact", "tfdp_trace", "tfdp"])
@@ -167,7 +168,11 @@ def main(argv=None) -> int:
     parser.add_argument("--calls", type=int, default=5, help="profiled calls per part")
     parser.add_argument("--top", type=int, default=15, help="ops listed per part")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
 
     meta = run_meta(benchmark="profile_bench", **{k: v for k, v in vars(args).items() if k != "json"})
     print(f"# profile_bench {meta['date_utc']} on {meta['backend']} ({meta['device']}), jax {meta['jax']}",

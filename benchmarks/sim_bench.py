@@ -66,14 +66,19 @@ def control_call(env, batch: int, steps: int):
     return lambda: run(states)[1]
 
 
-def main(argv=None) -> None:
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command line's options (``argv``: the arguments, default ``sys.argv[1:]``)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batches", default="1,64,1024")
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--steps", type=int, default=10, help="control steps per timed call")
     parser.add_argument("--quick", action="store_true", help="batches 1,8 and 5 control steps")
     parser.add_argument("--json", help="write the results here")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> None:
+    args = parse_args(argv)
     batches = [1, 8] if args.quick else [int(b) for b in args.batches.split(",")]
     steps = 5 if args.quick else args.steps
 

@@ -119,7 +119,8 @@ def save_results(args, devices, results) -> None:
                            "results": results})
 
 
-def main(argv=None) -> int:
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command line's options (``argv``: the arguments, default ``sys.argv[1:]``)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--preset", default="paper", choices=sorted(PRESETS))
     parser.add_argument("--batch", type=int, default=32, help="global batch")
@@ -131,7 +132,11 @@ def main(argv=None) -> int:
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--frames", type=int, default=60, help="frames per synthetic episode")
     parser.add_argument("--json", default=None, help="write the results here")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
 
     devices = jax.local_devices()[:args.devices]
     with tempfile.TemporaryDirectory() as folder:

@@ -1,9 +1,10 @@
-"""experiments/keyboard_gpu.sh builds the training commands its header documents: each GPU call
-costs minutes of device time, so a wrong flag must show here, on the CPU, not there. A stand-in
-``python`` on PATH records the command instead of running it; the real ``experiments.train``
-parser then reads it back."""
+"""experiments/keyboard_gpu.sh and benchmarks/gpu_suite.sh build the commands their headers
+document: each GPU call costs minutes of device time, so a wrong flag must show here, on the CPU,
+not there. A stand-in ``python`` on PATH records the command instead of running it; the real
+parser (``experiments.train``'s, each bench's ``parse_args``) then reads it back."""
 
 import dataclasses
+import importlib
 import json
 import os
 import pathlib
@@ -15,11 +16,13 @@ import time
 from experiments import train
 from tfdp_jax.presets import PRESETS
 
-SCRIPT = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "keyboard_gpu.sh"
+REPO = pathlib.Path(__file__).resolve().parent.parent
+SCRIPT = REPO / "experiments" / "keyboard_gpu.sh"
+SUITE = REPO / "benchmarks" / "gpu_suite.sh"
 
 
-def _run_script(tmp_path, *args, env=None):
-    """Runs the script in ``tmp_path`` with a ``python`` that appends its argv (as JSON) to
+def _run_script(tmp_path, *args, env=None, script=SCRIPT):
+    """Runs ``script`` in ``tmp_path`` with a ``python`` that appends its argv (as JSON) to
     ``commands.jsonl``; returns the recorded argv lists."""
     shim = tmp_path / "bin" / "python"
     shim.parent.mkdir(exist_ok=True)
@@ -29,7 +32,7 @@ def _run_script(tmp_path, *args, env=None):
     shim.chmod(0o755)
     environ = {name: value for name, value in os.environ.items() if name != "EVAL_SEEDS"}
     environ.update(PATH=f"{shim.parent}{os.pathsep}{environ['PATH']}", **(env or {}))
-    subprocess.run(["bash", str(SCRIPT), *args], cwd=tmp_path, env=environ, check=True, timeout=60)
+    subprocess.run(["bash", str(script), *args], cwd=tmp_path, env=environ, check=True, timeout=60)
     lines = (tmp_path / "commands.jsonl").read_text().splitlines()
     return [json.loads(line) for line in lines]
 
@@ -87,3 +90,38 @@ def test_parallel_starts_every_spec_with_its_own_log(tmp_path):
     assert floors == [0.3, 0.5]  # the gpu preset's, and the override's
     logs = sorted(path.name for path in (tmp_path / "runs").glob("long_*.log"))
     assert logs == ["long_100_dp.log", "long_100_tfdp_256_270_policy.rendering.focus_floor=0.5.log"]
+
+
+def _bench_commands(tmp_path, part):
+    """(bench module, its parsed options) of every bench that ``gpu_suite.sh OUT part`` runs."""
+    out = tmp_path / "out"
+    runs = []
+    for argv in _run_script(tmp_path, str(out), part, script=SUITE):
+        assert argv[0] == "-m" and argv[1].startswith("benchmarks."), argv
+        args = importlib.import_module(argv[1]).parse_args(argv[2:])
+        assert pathlib.Path(args.json).parent == out, args.json
+        runs.append((argv[1], args))
+    return runs
+
+
+def test_every_part_of_the_gpu_suite_passes_its_benches_options_they_accept(tmp_path):
+    benches = {}
+    for part in ("kernels", "train", "short", "profile", "latency"):
+        (tmp_path / part).mkdir()
+        benches[part] = _bench_commands(tmp_path / part, part)
+    assert [module for module, _ in benches["kernels"]] == [
+        "benchmarks.field_bench", "benchmarks.infer_bench", "benchmarks.sim_bench"]
+    assert [(args.batch, args.dtype) for _, args in benches["train"]] == [
+        (32, "float32"), (32, "bfloat16"), (256, "bfloat16")]
+    assert [module for module, _ in benches["latency"]] == (
+        [module for module, _ in benches["short"]] + ["benchmarks.profile_bench"])
+    (profile,) = [args for _, args in benches["profile"]]
+    assert profile.variants == ["dp", "tfdp"] and profile.parts == ["chunk", "train"]
+    assert benches["latency"][-1][1].variants == ["tfdp"]
+
+
+def test_an_unknown_gpu_suite_part_is_refused_with_the_known_ones(tmp_path):
+    result = subprocess.run(["bash", str(SUITE), str(tmp_path), "everything"], capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 2
+    assert "kernels, train, short, profile or latency" in result.stderr
