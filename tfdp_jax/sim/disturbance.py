@@ -18,6 +18,10 @@ key):
 - **Edge clutter**: the same for ``Level.edge_objects`` taller shapes (a, b ~ U[0.02, 0.05],
   c ~ U[0.04, 0.10]) whose candidates ~ U(``EDGE_OUTER`` minus ``EDGE_INNER``): a band along the
   borders of the global camera's view, which the side camera sees behind and before the table.
+  Both regions are laid out for the straight-down global camera. Tilted 45 degrees
+  (``global_camera_tilt_deg``), the view's centre column spans x from about -0.67 to 0.89 m on
+  the table, the band is no longer at the view's borders, and the corners of both regions nearest
+  the camera (x about 0.86, |y| about 0.42 and beyond) fall outside the view.
 - **Colours**: the table's rgb = its clean colour + U[-s, s]³ (s = ``Level.table_shift``), clipped
   to [0, 1]; a wall behind the table (seen by the side camera where the clean scene shows the
   background) gets an rgb ~ U[0.25, 0.9]³.
