@@ -89,21 +89,22 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
-def add_global_camera_tilt(group) -> None:
-    """The --global-camera-tilt flag of the commands that collect demonstrations (``check_tilt``
-    checks its value)."""
+def tilt_degrees(text: str) -> float:
+    """The --global-camera-tilt type: degrees in [0, ``tfdp_jax.sim.robot.scene.MAX_GLOBAL_TILT_DEG``],
+    so that a tilt out of range is a usage error before anything runs."""
     from tfdp_jax.sim.robot.scene import MAX_GLOBAL_TILT_DEG
 
-    group.add_argument("--global-camera-tilt", type=float, default=0.0, metavar="DEG",
+    tilt = float(text)
+    if not 0 <= tilt <= MAX_GLOBAL_TILT_DEG:
+        raise argparse.ArgumentTypeError(f"must be in [0, {MAX_GLOBAL_TILT_DEG:g}] degrees, got {tilt:g}")
+    return tilt
+
+
+def add_global_camera_tilt(group) -> None:
+    """The --global-camera-tilt flag of the commands that collect demonstrations."""
+    from tfdp_jax.sim.robot.scene import MAX_GLOBAL_TILT_DEG
+
+    group.add_argument("--global-camera-tilt", type=tilt_degrees, default=0.0, metavar="DEG",
                        help="collect with the global camera tilted DEG degrees from straight down, "
                             f"towards the far side of the table (0 to {MAX_GLOBAL_TILT_DEG:g}); runs "
                             "trained on those demonstrations are evaluated with the same camera")
-
-
-def check_tilt(parser: argparse.ArgumentParser, tilt: float) -> None:
-    """Exits with a usage error unless ``tilt`` (--global-camera-tilt, degrees) is in
-    [0, ``tfdp_jax.sim.robot.scene.MAX_GLOBAL_TILT_DEG``]."""
-    from tfdp_jax.sim.robot.scene import MAX_GLOBAL_TILT_DEG
-
-    if not 0 <= tilt <= MAX_GLOBAL_TILT_DEG:
-        parser.error(f"--global-camera-tilt must be in [0, {MAX_GLOBAL_TILT_DEG:g}] degrees, got {tilt:g}")

@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 
-from experiments.cli import add_global_camera_tilt, check_tilt
+from experiments.cli import add_global_camera_tilt
 from experiments.compilation_cache import use_compilation_cache
 from tfdp_jax.sim import TASKS
 from tfdp_jax.data.collect import collect_demos
@@ -37,7 +37,6 @@ def parse_args(argv=None):
         args.episodes = TASKS[args.task].demonstrations
     if args.episodes < 1 or (args.batch_size or 1) < 1 or args.image_size < 1:
         parser.error("--episodes, --batch-size and --image-size must be positive")
-    check_tilt(parser, args.global_camera_tilt)
     args.out = args.out or os.path.join("data", args.task)
     return args
 

@@ -21,6 +21,9 @@
 #       The demonstrations must be collected first (two runs would collect them at once).
 set -uo pipefail
 mode=$1
+tilt=$(printf %g "${GLOBAL_CAMERA_TILT:-0}")
+tilted=""
+[ "$tilt" != 0 ] && tilted="_tilt${tilt}"
 if [ "$mode" = long ]; then
   epochs=$2 variant=${3:-tfdp} batch=${4:-256} limit=${5:-270}
   shift $(($# < 5 ? $# : 5))
@@ -30,8 +33,7 @@ if [ "$mode" = long ]; then
     name=${assignment%%=*}
     run="${run}_${name##*.}${assignment#*=}"
   done
-  tilt=$(printf %g "${GLOBAL_CAMERA_TILT:-0}")
-  [ "$tilt" != 0 ] && run="${run}_tilt${tilt}"
+  run="${run}${tilted}"
   resume=""
   [ -e "$run/training_data.json" ] && resume=--resume
   export XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -42,8 +44,7 @@ fi
 if [ "$mode" = parallel ]; then
   until=$2; shift 2
   for spec in "$@"; do
-    log="runs/long_${spec// /_}${GLOBAL_CAMERA_TILT:+_tilt$GLOBAL_CAMERA_TILT}.log"
-    timeout -s INT $((until - $(date +%s))) bash "$0" long $spec > "$log" 2>&1 &
+    timeout -s INT $((until - $(date +%s))) bash "$0" long $spec > "runs/long_${spec// /_}${tilted}.log" 2>&1 &
   done
   wait
   exit

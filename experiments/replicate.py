@@ -39,7 +39,7 @@ import os
 import sys
 
 from experiments import cells, evaluate, train
-from experiments.cli import HelpFormatter, check_tilt, comma_list, parse_seeds, renamed
+from experiments.cli import HelpFormatter, comma_list, parse_seeds, renamed
 from experiments.compilation_cache import use_compilation_cache
 from experiments.evaluate import PATHS
 from experiments.figures import plot_outcome_paths, read_paths
@@ -183,9 +183,7 @@ def write_figures(out: str, tasks, core: str, clean: dict) -> None:
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    check_tilt(parser, args.global_camera_tilt)
+    args = build_parser().parse_args(argv)
     use_compilation_cache()
     if args.preset is None:
         args.preset = train.default_preset()

@@ -31,8 +31,7 @@ from collections.abc import Sequence
 
 import jax
 
-from experiments.cli import (HelpFormatter, add_global_camera_tilt, by_preset, check_tilt, parse_seeds,
-                           renamed)
+from experiments.cli import HelpFormatter, add_global_camera_tilt, by_preset, parse_seeds, renamed
 from experiments.compilation_cache import use_compilation_cache
 from experiments.evaluate import run_evaluation, summary_line
 from experiments.progress import ProgressBar
@@ -160,10 +159,10 @@ evaluation that only a sim task has (``--eval-seeds none`` may stand beside --da
 def parse_args(argv=None) -> argparse.Namespace:
     parser = build_parser()
     args = parser.parse_args(argv)
-    check_tilt(parser, args.global_camera_tilt)
     if args.data is not None:
+        no_evaluation = {"eval_seeds": "none"}  # what --data means anyway
         given = [f"--{dest.replace('_', '-')}" for dest in TASK_ONLY
-                 if getattr(args, dest) not in (parser.get_default(dest), "none")]
+                 if getattr(args, dest) not in (parser.get_default(dest), no_evaluation.get(dest))]
         if given:
             parser.error(f"{', '.join(given)} apply only with --task: with --data the dataset "
                          "fixes its demonstrations and cameras, and no sim task evaluates the run")

@@ -77,6 +77,12 @@ def test_long_with_a_tilted_camera_collects_and_evaluates_with_it_in_its_own_fol
     (argv,) = _run_script(plain, "long", "150", "tfdp_trace")
     assert _train_args(argv).global_camera_tilt == 0.0
     assert _train_args(argv).out == "runs/keyboard_gpu_tfdp_trace_b256_150ep"
+    spelled = tmp_path / "spelled"
+    (spelled / "runs").mkdir(parents=True)
+    (argv,) = _run_script(spelled, "parallel", str(int(time.time()) + 60), "150 tfdp_trace",
+                          env={"GLOBAL_CAMERA_TILT": "45.0"})
+    assert _train_args(argv).out == "runs/keyboard_gpu_tfdp_trace_b256_150ep_tilt45"
+    assert [path.name for path in (spelled / "runs").glob("long_*.log")] == ["long_150_tfdp_trace_tilt45.log"]
 
 
 def test_parallel_starts_every_spec_with_its_own_log(tmp_path):

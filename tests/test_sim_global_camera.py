@@ -106,4 +106,4 @@ def test_collect_takes_the_tilt_and_refuses_one_out_of_range(capsys):
     assert collect.parse_args(["--task", "keyboard"]).global_camera_tilt == 0.0
     with pytest.raises(SystemExit):
         collect.parse_args(["--task", "keyboard", "--global-camera-tilt", "-5"])
-    assert "--global-camera-tilt must be in [0, 75] degrees, got -5" in capsys.readouterr().err
+    assert "argument --global-camera-tilt: must be in [0, 75] degrees, got -5" in capsys.readouterr().err

@@ -124,4 +124,4 @@ def test_the_task_only_flags_are_refused_with_data(capsys):
 def test_a_tilt_out_of_range_is_refused_before_anything_runs(capsys):
     with pytest.raises(SystemExit):
         train.parse_args(["--task", "keyboard", "--preset", "smoke", "--global-camera-tilt", "80"])
-    assert "--global-camera-tilt must be in [0, 75] degrees, got 80" in capsys.readouterr().err
+    assert "argument --global-camera-tilt: must be in [0, 75] degrees, got 80" in capsys.readouterr().err
