@@ -1,7 +1,8 @@
-"""experiments/keyboard_gpu.sh and benchmarks/gpu_suite.sh build the commands their headers
-document: each GPU call costs minutes of device time, so a wrong flag must show here, on the CPU,
-not there. A stand-in ``python`` on PATH records the command instead of running it; the real
-parser (``experiments.train``'s, each bench's ``parse_args``) then reads it back."""
+"""experiments/keyboard_gpu.sh, experiments/replicate_gpu.sh and benchmarks/gpu_suite.sh build the
+commands their headers document: each GPU call costs minutes of device time, so a wrong flag must
+show here, on the CPU, not there. A stand-in ``python`` on PATH records the command instead of
+running it; the real parser (``experiments.train``'s, ``experiments.replicate``'s, each bench's
+``parse_args``) then reads it back."""
 
 import dataclasses
 import importlib
@@ -13,12 +14,13 @@ import subprocess
 import sys
 import time
 
-from experiments import train
+from experiments import cells, replicate, train
 from tfdp_jax.presets import PRESETS
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 SCRIPT = REPO / "experiments" / "keyboard_gpu.sh"
 SUITE = REPO / "benchmarks" / "gpu_suite.sh"
+REPLICATE = REPO / "experiments" / "replicate_gpu.sh"
 
 
 def _run_script(tmp_path, *args, env=None, script=SCRIPT):
@@ -131,3 +133,29 @@ def test_an_unknown_gpu_suite_part_is_refused_with_the_known_ones(tmp_path):
                             text=True, timeout=60)
     assert result.returncode == 2
     assert "kernels, train, short, profile or latency" in result.stderr
+
+
+def test_replicate_gpu_runs_each_pattern_in_its_own_logged_process_with_the_options(tmp_path):
+    until = int(time.time()) + 60
+    options = ["--tables", "1,2", "--tasks", "keyboard", "--eval-seeds", "24", "--preset", "gpu",
+               "--epochs", "150"]
+    commands = _run_script(tmp_path, str(until), "keyboard/dp,keyboard/tfdp", *options, script=REPLICATE)
+    parser = replicate.build_parser()
+    chosen = []
+    for argv in commands:
+        assert argv[:2] == ["-m", "experiments.replicate"]
+        args = parser.parse_args(argv[2:])
+        assert (args.tables, args.tasks, args.eval_seeds, args.preset, args.epochs) == (
+            "1,2", "keyboard", "24", "gpu", 150.0)
+        planned = cells.plan(["1", "2"], ["keyboard"], "ddim")
+        chosen.append([cell.name for cell in cells.select(planned, args.cells)])
+    assert sorted(chosen) == [["keyboard/dp/ddim"], ["keyboard/tfdp/ddim"]]
+    logs = sorted(path.name for path in (tmp_path / "runs").glob("replicate_*.log"))
+    assert logs == ["replicate_keyboard_dp.log", "replicate_keyboard_tfdp.log"]
+
+
+def test_replicate_gpu_refuses_a_time_that_has_passed(tmp_path):
+    result = subprocess.run(["bash", str(REPLICATE), str(int(time.time()) - 1), "keyboard/dp"],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "has passed" in result.stderr
+    assert not (tmp_path / "runs").exists()

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Cells of `experiments.replicate` side by side on one GPU, run inside experiments/device_job.sh:
+#
+#   bash experiments/replicate_gpu.sh UNTIL PATTERN[,PATTERN ...] [REPLICATE OPTION ...]
+#
+# runs `python -m experiments.replicate OPTION ... --cells PATTERN` once per comma-separated
+# PATTERN, all at once (one process per pattern: their compilations overlap on the host's cores
+# while another trains on the GPU), each logged to runs/replicate_<PATTERN, '/' as '_'>.log and
+# interrupted with SIGINT at the Unix time UNTIL, which checkpoints its training, so that the same
+# call later resumes every unfinished cell. The tasks' demonstrations must be collected first (the
+# processes would each collect them at once). Each process writes the tables of the cells it finds
+# finished when it stops; `experiments.replicate` with the same options and the finished cells'
+# patterns, run anywhere on the results, writes them all (it skips finished cells).
+set -uo pipefail
+until=$1 patterns=$2
+shift 2
+left=$((until - $(date +%s)))
+[ "$left" -gt 0 ] || { echo "$0: UNTIL ($until) has passed" >&2; exit 2; }
+mkdir -p runs
+for pattern in ${patterns//,/ }; do
+  timeout -s INT "$left" python -m experiments.replicate "$@" --cells "$pattern" \
+    > "runs/replicate_${pattern//\//_}.log" 2>&1 &
+done
+wait
