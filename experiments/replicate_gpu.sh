@@ -16,6 +16,7 @@ until=$1 patterns=$2
 shift 2
 left=$((until - $(date +%s)))
 [ "$left" -gt 0 ] || { echo "$0: UNTIL ($until) has passed" >&2; exit 2; }
+export XLA_PYTHON_CLIENT_PREALLOCATE=false  # each process takes the memory it needs, not 75 % of it
 mkdir -p runs
 for pattern in ${patterns//,/ }; do
   timeout -s INT "$left" python -m experiments.replicate "$@" --cells "$pattern" \
