@@ -3,11 +3,12 @@
 #
 #   bash benchmarks/gpu_suite.sh OUT kernels   # field, infer and sim benches
 #   bash benchmarks/gpu_suite.sh OUT train     # train_bench: 4 variants, batch 32/256, f32/bf16
-#   bash benchmarks/gpu_suite.sh OUT short     # about 5 minutes: the FiLM change (film_bench),
-#                                              # DDIM-10 chunk latency, the field at batch 256
+#   bash benchmarks/gpu_suite.sh OUT short     # about 6 minutes: the FiLM change (film_bench),
+#                                              # DDIM-10 chunk latency (bfloat16 weights cast
+#                                              # once and at every step), the field at batch 256
 #   bash benchmarks/gpu_suite.sh OUT profile   # about 5 minutes: where a chunk's and a train
 #                                              # step's device time goes, dp and tfdp (profile_bench)
-#   bash benchmarks/gpu_suite.sh OUT latency   # about 8 minutes: short's three benches, then the
+#   bash benchmarks/gpu_suite.sh OUT latency   # about 9 minutes: short's three benches, then the
 #                                              # profile of tfdp alone (for a call with less time)
 #
 # Each bench writes OUT/<bench>_<config>.json (the card's name inside) and its log beside it;
@@ -29,12 +30,12 @@ bench() {  # bench SECONDS NAME MODULE ARGS...
 case $part in
   kernels)
     bench 120 field_gpu field_bench --sizes 128 --points 300 1000 --batches 1 256
-    bench 240 infer_gpu infer_bench --variants dp tfdp --samplers ddim ddpm --dtypes bfloat16 float32
+    bench 240 infer_gpu infer_bench --variants dp tfdp --samplers ddpm flow --dtypes bfloat16 float32
     bench 200 sim_gpu sim_bench --batches 1,64,1024 --steps 10
     ;;
   short)
     bench 70 film_gpu film_bench --presets paper --samplers ddim
-    bench 130 infer_gpu_ddim infer_bench --variants dp tfdp --samplers ddim --dtypes float32 bfloat16
+    bench 190 infer_gpu_ddim infer_bench --variants dp tfdp --samplers ddim --dtypes float32 bfloat16 --cast-every-step
     bench 90 field_gpu_b256 field_bench --sizes 128 --points 1000 --batches 256
     ;;
   profile)

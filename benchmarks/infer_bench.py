@@ -1,14 +1,17 @@
 """Latency of one action chunk at batch 1: observation in, actions out, as on the robot.
 
-For each variant (dp, tfdp), sampler (DDPM-100, DDIM-10) and dtype (float32, bfloat16) it times
+For each variant (dp, tfdp), sampler (DDPM-100, DDIM-10, flow-10) and dtype (float32, bfloat16) it times
 one jitted ``Runner.step`` that re-plans: the online trace update (projection, ``accumulate_field``,
 the painted trace and the focused global image; tfdp only renders them), the observation window,
 the encoders and the sampler's denoising loop. The policy has the paper's networks (ResNet-18-GN
 per stream, UNet (512, 1024, 2048)) with random weights: latency does not depend on their values.
 It also times the trace update alone (``Runner.frame``), the paper's "field rendering" share.
+In bfloat16 the denoising loop reads the UNet's weights cast once per chunk
+(``Policy.sampling_params``); ``--cast-every-step`` adds, beside each bfloat16 row, the baseline
+whose loop reads the float32 weights and casts them in every layer at every step.
 
-    python -m benchmarks.infer_bench [--variants dp tfdp] [--samplers ddpm ddim]
-        [--dtypes float32 bfloat16] [--image-size 128] [--json FILE]
+    python -m benchmarks.infer_bench [--variants dp tfdp] [--samplers ddpm ddim flow]
+        [--dtypes float32 bfloat16] [--cast-every-step] [--image-size 128] [--json FILE]
 
 The same command runs on CPU and GPU. It prints milliseconds per chunk and tfdp's overhead
 over dp for the same sampler and dtype (the paper: dp ~0.31 s per chunk on an RTX 5080, tfdp +6.4 %).
@@ -22,25 +25,36 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from benchmarks.timing import compile_seconds, report, run_meta, save_rows, time_call
 from tfdp_jax.policy import PAPER, Normalizer, Policy, Runner
 from tfdp_jax.trace import Camera
 
-SAMPLERS = {"ddpm": ("ddpm", None), "ddim": ("ddim", 10)}
-"""Name -> (kind, inference steps): DDPM-100 and DDIM-10 as the paper."""
+SAMPLERS = {"ddpm": ("ddpm", None), "ddim": ("ddim", 10), "flow": ("flow", 10)}
+"""Name -> (kind, inference steps): DDPM-100 and DDIM-10 as the paper, flow matching in 10 steps."""
 
 EPISODE_STEPS = 300
 """Trace buffer length: a 30 s episode at 10 Hz."""
 
 
-def make_runner(variant: str, sampler: str, dtype: str, image_size: int) -> tuple[Runner, Camera]:
+@struct.dataclass
+class CastEveryStep(Policy):
+    """The baseline of the cast-once rows: the denoising loop reads the float32 weights, which
+    the bfloat16 layers cast at every step."""
+
+    def sampling_params(self, params):
+        return params
+
+
+def make_runner(variant: str, sampler: str, dtype: str, image_size: int,
+                cast_once: bool = True) -> tuple[Runner, Camera]:
     kind, steps = SAMPLERS[sampler]
     config = dataclasses.replace(PAPER, variant=variant, sampler=kind, num_inference_steps=steps,
                                  dtype=dtype, image_size=image_size)
     normalizer = Normalizer.fit(np.array([[0.3, -0.3, 0.0, 0.0], [0.7, 0.3, 0.4, 1.0]]),
                                 np.array([[0.3, -0.3, 0.0], [0.7, 0.3, 0.4]]))
-    policy = Policy(normalizer=normalizer, config=config, action_dim=4)
+    policy = (Policy if cast_once else CastEveryStep)(normalizer=normalizer, config=config, action_dim=4)
     camera = Camera.look_at(eye=(0.5, 0.0, 1.2), target=(0.5, 0.0, 0.0), up=(1.0, 0.0, 0.0),
                             fovy_deg=60.0, height=image_size, width=image_size)
     return Runner(policy=policy, params=policy.init(jax.random.key(0))), camera
@@ -54,10 +68,10 @@ def observation(image_size: int, rng: jax.Array) -> dict:
     return obs
 
 
-def replanning_state(variant: str, sampler: str, dtype: str, image_size: int):
+def replanning_state(variant: str, sampler: str, dtype: str, image_size: int, cast_once: bool = True):
     """(runner, state, obs): the policy with random weights in a state mid-episode (100 trace
     points) that re-plans at its next step, and an observation for that step."""
-    runner, camera = make_runner(variant, sampler, dtype, image_size)
+    runner, camera = make_runner(variant, sampler, dtype, image_size, cast_once)
     state = runner.init(camera, EPISODE_STEPS)
     obs = observation(image_size, jax.random.key(1))
     warm = jax.jit(lambda r, s, o: r.frame(s, o)[1])
@@ -70,12 +84,13 @@ replanning_step = jax.jit(lambda runner, state, obs, rng: runner.step(state, obs
 """One ``Runner.step`` that re-plans, returning the actions."""
 
 
-def bench(variant: str, sampler: str, dtype: str, args) -> dict:
-    runner, state, obs = replanning_state(variant, sampler, dtype, args.image_size)
+def bench(variant: str, sampler: str, dtype: str, args, cast_once: bool = True) -> dict:
+    runner, state, obs = replanning_state(variant, sampler, dtype, args.image_size, cast_once)
     step = replanning_step
     frame = jax.jit(lambda r, s, o: r.frame(s, o)[0])
     rng = jax.random.key(2)
-    row = {"variant": variant, "sampler": sampler, "dtype": dtype, "image_size": args.image_size}
+    row = {"variant": variant, "sampler": sampler, "dtype": dtype, "image_size": args.image_size,
+           "weights_cast": "once" if cast_once or dtype == "float32" else "every step"}
     row["compile_s"] = compile_seconds(lambda: step(runner, state, obs, rng))
     row["chunk_ms"] = 1e3 * time_call(lambda: step(runner, state, obs, rng), args.rounds)["median"]
     compile_seconds(lambda: frame(runner, state, obs))
@@ -84,13 +99,17 @@ def bench(variant: str, sampler: str, dtype: str, args) -> dict:
 
 
 def format_table(rows: list[dict]) -> str:
-    dp = {(r["sampler"], r["dtype"]): r["chunk_ms"] for r in rows if r["variant"] == "dp"}
-    lines = ["| variant | sampler | dtype | chunk ms | trace update ms | vs dp | compile s |",
-             "|---|---|---|---:|---:|---:|---:|"]
+    def config(r):
+        return r["sampler"], r["dtype"], r["weights_cast"]
+
+    dp = {config(r): r["chunk_ms"] for r in rows if r["variant"] == "dp"}
+    lines = ["| variant | sampler | dtype | weights cast | chunk ms | trace update ms | vs dp | compile s |",
+             "|---|---|---|---|---:|---:|---:|---:|"]
     for r in rows:
-        base = dp.get((r["sampler"], r["dtype"]))
+        base = dp.get(config(r))
         overhead = f"{100 * (r['chunk_ms'] / base - 1):+.1f} %" if base and r["variant"] != "dp" else ""
-        lines.append(f"| {r['variant']} | {r['sampler']} | {r['dtype']} | {r['chunk_ms']:.2f} "
+        cast = "-" if r["dtype"] == "float32" else r["weights_cast"]
+        lines.append(f"| {r['variant']} | {r['sampler']} | {r['dtype']} | {cast} | {r['chunk_ms']:.2f} "
                      f"| {r['trace_update_ms']:.3f} | {overhead} | {r['compile_s']:.1f} |")
     return "\n".join(lines)
 
@@ -103,6 +122,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--samplers", nargs="+", default=list(SAMPLERS), choices=list(SAMPLERS))
     parser.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"],
                         choices=["float32", "bfloat16"])
+    parser.add_argument("--cast-every-step", action="store_true",
+                        help="also time each bfloat16 configuration with the float32 weights cast "
+                             "by the layers at every denoising step (the cast-once rows' baseline)")
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
@@ -119,10 +141,12 @@ def main(argv=None) -> None:
     rows = []
     for dtype in args.dtypes:
         for sampler in args.samplers:
-            for variant in args.variants:
-                rows.append(bench(variant, sampler, dtype, args))
-                print(format_table(rows[-1:]).splitlines()[-1], flush=True)
-                save_rows(meta, rows, args.json)
+            casts = (True, False) if dtype == "bfloat16" and args.cast_every_step else (True,)
+            for cast_once in casts:
+                for variant in args.variants:
+                    rows.append(bench(variant, sampler, dtype, args, cast_once))
+                    print(format_table(rows[-1:]).splitlines()[-1], flush=True)
+                    save_rows(meta, rows, args.json)
     report(format_table(rows), meta, rows, args.json)
 
 

@@ -15,6 +15,7 @@ from tfdp_jax.models import (
     ImageEncoder,
     ResNet18,
     SpatialSoftmax,
+    cast_weights,
     sinusoidal_embedding,
     spatial_softmax,
 )
@@ -332,6 +333,26 @@ def test_bfloat16_unet_stays_close_to_float32(unet, unet_inputs):
     assert low.dtype == jnp.float32
     error = np.linalg.norm(np.asarray(low - reference)) / np.linalg.norm(np.asarray(reference))
     assert error < 0.05
+
+
+def test_weights_cast_once_give_the_layers_own_casts_bit_for_bit(unet, unet_inputs):
+    """A bfloat16 UNet fed ``cast_weights``' parameters computes exactly what it computes from the
+    float32 ones (each layer casts them itself); only the kernels of its bfloat16 layers change."""
+    _, params, _ = unet
+    sample, cond = unet_inputs
+    low = ConditionalUnet1D(down_dims=SMALL_DIMS, step_embed_dim=EMBED_DIM, dtype=jnp.bfloat16)
+    cast = cast_weights(params["params"], jnp.bfloat16)
+    apply = jax.jit(low.apply)
+    np.testing.assert_array_equal(apply({"params": cast}, sample, jnp.array([3, 7]), cond),
+                                  apply(params, sample, jnp.array([3, 7]), cond))
+    dtypes = {jax.tree_util.keystr(path): leaf.dtype
+              for path, leaf in jax.tree_util.tree_leaves_with_path(cast)}
+    assert dtypes["['final_conv']['kernel']"] == jnp.float32
+    assert dtypes["['down0_res0']['block0']['conv']['kernel']"] == jnp.bfloat16
+    assert dtypes["['down0_res0']['film']['kernel']"] == jnp.bfloat16
+    assert all(dtype == jnp.float32 for name, dtype in dtypes.items() if not name.endswith("['kernel']"))
+    kernels = [name for name in dtypes if name.endswith("['kernel']")]
+    assert sum(dtypes[name] == jnp.bfloat16 for name in kernels) == len(kernels) - 1
 
 
 # ----------------------------------------------------------------------------- FiLM block and step embedding

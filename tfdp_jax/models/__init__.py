@@ -5,7 +5,7 @@ from tfdp_jax.models.encoder import ImageEncoder
 from tfdp_jax.models.mlp import MLP
 from tfdp_jax.models.pooling import SpatialSoftmax, global_average_pool, spatial_softmax
 from tfdp_jax.models.resnet import CHANNELS_PER_GROUP, BasicBlock, ResNet18
-from tfdp_jax.models.unet import ConditionalResidualBlock1D, ConditionalUnet1D, Conv1dBlock
+from tfdp_jax.models.unet import ConditionalResidualBlock1D, ConditionalUnet1D, Conv1dBlock, cast_weights
 
 __all__ = [
     "BasicBlock",
@@ -19,6 +19,7 @@ __all__ = [
     "ResNet18",
     "SpatialSoftmax",
     "StepEncoder",
+    "cast_weights",
     "diffusion_time",
     "global_average_pool",
     "sinusoidal_embedding",

@@ -30,7 +30,9 @@ parameter count is Diffusion Policy's.
 
 ``dtype`` sets the computation of the convolutions and dense layers (float32 or bfloat16);
 parameters stay float32, GroupNorm runs in float32 (``norm.py``) and so does the final 1x1
-projection, so the output is float32.
+projection, so the output is float32. Every layer casts its float32 weights to ``dtype`` when it
+is called, so a sampler's loop would cast all of them again at every denoising step;
+``cast_weights`` does it once, beforehand, with bit-identical outputs.
 """
 
 from collections.abc import Sequence
@@ -42,6 +44,32 @@ import numpy as np
 
 from tfdp_jax.models.embedding import CONTINUOUS_TIME_SCALE, StepEncoder
 from tfdp_jax.models.norm import group_norm_by_count
+
+
+FLOAT32_LAYERS = ("final_conv",)
+"""The layers of ``ConditionalUnet1D`` that compute in float32 whatever its ``dtype``."""
+
+
+def cast_weights(params, dtype):
+    """The UNet's parameters with the kernels of its ``dtype`` layers cast to ``dtype``.
+
+    A kernel that is already ``dtype`` passes a layer's own cast unchanged, so
+    ``apply(cast_weights(params, dtype), ...)`` equals ``apply(params, ...)`` bit for bit, and a
+    loop over denoising steps reads the cast weights (half the bytes in bfloat16) instead of
+    casting the float32 ones at every step. Biases and GroupNorm's scales (1-D, a few kB) stay
+    float32, as do the kernels of ``FLOAT32_LAYERS``.
+
+    Args:
+      params: ``ConditionalUnet1D``'s parameters (the dict under 'params').
+      dtype: its computation dtype.
+    """
+    def cast(path, leaf):
+        names = [getattr(entry, "key", None) for entry in path]
+        if names[-1] != "kernel" or any(name in FLOAT32_LAYERS for name in names):
+            return leaf
+        return leaf.astype(dtype)
+
+    return jax.tree_util.tree_map_with_path(cast, params)
 
 
 class Conv1dBlock(nn.Module):

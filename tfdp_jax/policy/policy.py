@@ -17,6 +17,7 @@ from flax import struct
 
 from tfdp_jax.diffusion import make_sampler
 from tfdp_jax.data import center_crop
+from tfdp_jax.models import cast_weights
 from tfdp_jax.policy.config import PolicyConfig
 from tfdp_jax.policy.network import PolicyNetwork
 from tfdp_jax.policy.normalizer import Normalizer
@@ -98,6 +99,15 @@ class Policy:
             return self.network.apply({"params": params}, x_t, t, conditioning, method=PolicyNetwork.denoise)
         return denoise
 
+    def sampling_params(self, params):
+        """``params`` as the denoising loop reads them: the UNet's weights cast to the computation
+        dtype once (``models.unet.cast_weights``; the same outputs) rather than by its layers at
+        every step. float32 parameters pass unchanged."""
+        dtype = self.config.jnp_dtype
+        if dtype == jnp.float32:
+            return params
+        return {**params, "unet": cast_weights(params["unet"], dtype)}
+
     def loss_per_example(self, params, window: dict[str, jax.Array], keys: jax.Array) -> jax.Array:
         """The sampler's loss of each window, each with its own noise key.
 
@@ -135,7 +145,7 @@ class Policy:
         crops = {s: center_crop(obs[s], *cfg.crop_size)[None] for s in cfg.streams}
         crops["ee_pos"] = obs["ee_pos"][None]
         conditioning = self.condition(params, crops)
-        x0 = self.sampler.sample(self.denoiser(params, conditioning), rng,
+        x0 = self.sampler.sample(self.denoiser(self.sampling_params(params), conditioning), rng,
                                  (1, cfg.prediction_horizon, self.action_dim))
         actions = self.normalizer.unnormalize_action(x0[0])
         first = cfg.obs_steps - 1
