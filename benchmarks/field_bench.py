@@ -110,7 +110,7 @@ def format_table(rows) -> str:
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line's options (``argv``: the arguments, default ``sys.argv[1:]``)."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--quick", action="store_true",
                         help="a subset: 128 x 128, T in {100, 300}, batch in {1, 256}")
     parser.add_argument("--sizes", type=int, nargs="+", default=[96, 128, 224])

@@ -72,7 +72,7 @@ def format_table(rows: list[dict]) -> str:
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line's options (``argv``: the arguments, default ``sys.argv[1:]``)."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--presets", nargs="+", default=["quick", "paper"], choices=sorted(PRESETS))
     parser.add_argument("--samplers", nargs="+", default=["ddim", "ddpm"], choices=("ddim", "ddpm"))
     parser.add_argument("--rounds", type=int, default=3)

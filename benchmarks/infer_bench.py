@@ -116,7 +116,7 @@ def format_table(rows: list[dict]) -> str:
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line's options (``argv``: the arguments, default ``sys.argv[1:]``)."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--variants", nargs="+", default=["dp", "tfdp"],
                         choices=["dp", "dp_histact", "tfdp_trace", "tfdp"])
     parser.add_argument("--samplers", nargs="+", default=list(SAMPLERS), choices=list(SAMPLERS))

@@ -154,7 +154,7 @@ def format_part(row: dict) -> str:
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line's options (``argv``: the arguments, default ``sys.argv[1:]``)."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     parser.add_argument("--variants", nargs="+", default=["dp", "tfdp"],
                         choices=["dp", "dp_histact", "tfdp_trace", "tfdp"])
     parser.add_argument("--parts", nargs="+", default=["chunk", "train"], choices=["chunk", "train"])

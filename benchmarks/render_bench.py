@@ -121,7 +121,7 @@ def bench(sizes, batches, repeats, methods):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument("--sizes", default="64,128", help="square image sizes, comma-separated")
     parser.add_argument("--batches", default="1,16", help="env batch sizes, comma-separated")
     parser.add_argument("--repeats", type=int, default=10)

@@ -68,7 +68,8 @@ def control_call(env, batch: int, steps: int):
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line's options (``argv``: the arguments, default ``sys.argv[1:]``)."""
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, allow_abbrev=False,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batches", default="1,64,1024")
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--steps", type=int, default=10, help="control steps per timed call")

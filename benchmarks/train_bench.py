@@ -121,7 +121,7 @@ def save_results(args, devices, results) -> None:
 
 def parse_args(argv=None) -> argparse.Namespace:
     """The command line's options (``argv``: the arguments, default ``sys.argv[1:]``)."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     parser.add_argument("--preset", default="paper", choices=sorted(PRESETS))
     parser.add_argument("--batch", type=int, default=32, help="global batch")
     parser.add_argument("--image-size", type=int, default=128)

@@ -21,7 +21,8 @@ from tfdp_jax.data.collect import collect_demos
 
 
 def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, allow_abbrev=False,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", required=True, choices=sorted(TASKS))
     parser.add_argument("--episodes", type=int, default=None,
                         help="successful demonstrations to write (default: the paper's for the task)")

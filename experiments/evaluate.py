@@ -252,7 +252,7 @@ def summary_line(results: dict) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=HelpFormatter)
+                                     formatter_class=HelpFormatter, allow_abbrev=False)
     parser.add_argument("--checkpoint", required=True, help="training run folder")
     parser.add_argument("--eval-seeds", default="12", help="'12' (seeds 0-11), '0-23' or '1,5,7'")
     parser.add_argument("--sampler", default=None, choices=KINDS, help="default: the trained one")

@@ -33,7 +33,8 @@ AXES = {"x": 0, "y": 1, "z": 2}
 
 
 def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, allow_abbrev=False,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", required=True, choices=sorted(TASKS))
     parser.add_argument("--axis", default="z", choices=sorted(AXES))
     parser.add_argument("--offsets", default="0,0.003,0.006,0.009,0.012",

@@ -29,7 +29,8 @@ from tfdp_jax.data.importers import (FieldMap, LeRobotDataset, import_episodes, 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__, allow_abbrev=False,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--from", dest="source_format", required=True,
                         choices=("lerobot", "zarr", "robomimic"), help="the source's format")
     parser.add_argument("source", help="the dataset folder or file")

@@ -248,7 +248,7 @@ def format_table(results: dict) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=HelpFormatter)
+                                     formatter_class=HelpFormatter, allow_abbrev=False)
     parser.add_argument("--checkpoint", required=True, help="training run folder")
     parser.add_argument("--data", default=None,
                         help="demonstrations to compare with (default: the run's training data)")

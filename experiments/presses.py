@@ -120,7 +120,7 @@ def describe(episode: dict) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     parser.add_argument("folders", nargs="+", help="evaluation folders (results.json + paths.npz)")
     parser.add_argument("--near", type=float, default=NEAR,
                         help="a press attempt is where the TCP is below the key tops + this (m)")

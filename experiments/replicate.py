@@ -51,7 +51,7 @@ from tfdp_jax.sim.tasks import TASKS
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=HelpFormatter)
+                                     formatter_class=HelpFormatter, allow_abbrev=False)
     parser.add_argument("--tables", default="1", help=f"comma-separated, from {','.join(cells.TABLES)}")
     parser.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated, from {','.join(TASKS)}")
     parser.add_argument("--cells", nargs="+", action="extend", default=[], metavar="PATTERN",

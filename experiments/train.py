@@ -112,7 +112,7 @@ def add_collection_flags(group) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=HelpFormatter)
+                                     formatter_class=HelpFormatter, allow_abbrev=False)
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--data", help="dataset folder (episode_NNN.npz + meta.json)")
     source.add_argument("--task", choices=sorted(TASKS),
