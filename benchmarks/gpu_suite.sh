@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The single-GPU measurements, in two parts that each fit one 10-minute device call:
+# The single-GPU measurements, in parts that each fit one 10-minute device call (kernels and eval
+# need the MuJoCo wheels installed first):
 #
 #   bash benchmarks/gpu_suite.sh OUT kernels   # field, infer and sim benches
 #   bash benchmarks/gpu_suite.sh OUT train     # train_bench: 4 variants, batch 32/256, f32/bf16
@@ -10,12 +11,14 @@
 #                                              # step's device time goes, dp and tfdp (profile_bench)
 #   bash benchmarks/gpu_suite.sh OUT latency   # about 9 minutes: short's three benches, then the
 #                                              # profile of tfdp alone (for a call with less time)
+#   bash benchmarks/gpu_suite.sh OUT eval      # about 5 minutes: closed-loop evaluation episodes/s
+#                                              # at 24 and 256 seeds (eval_bench)
 #
 # Each bench writes OUT/<bench>_<config>.json (the card's name inside) and its log beside it;
 # a bench that overruns its time slot is stopped and the next one runs.
 set -u
-out=${1:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency}
-part=${2:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency}
+out=${1:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency|eval}
+part=${2:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency|eval}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 
@@ -45,10 +48,13 @@ case $part in
     bash "$0" "$out" short
     bench 200 profile_gpu_tfdp profile_bench --variants tfdp --parts chunk train --batch 256 --dtype bfloat16
     ;;
+  eval)
+    bench 300 eval_gpu eval_bench --seeds 24,256 --variant tfdp --preset gpu
+    ;;
   train)
     bench 220 train_gpu_b32_f32 train_bench --batch 32 --dtype float32 --steps 10
     bench 150 train_gpu_b32_bf16 train_bench --batch 32 --dtype bfloat16 --steps 10 --variants dp,tfdp
     bench 200 train_gpu_b256_bf16 train_bench --batch 256 --dtype bfloat16 --steps 5 --variants dp,tfdp,dp_histact
     ;;
-  *) echo "unknown part $part (kernels, train, short, profile or latency)" >&2; exit 2 ;;
+  *) echo "unknown part $part (kernels, train, short, profile, latency or eval)" >&2; exit 2 ;;
 esac

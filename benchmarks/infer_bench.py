@@ -38,6 +38,13 @@ EPISODE_STEPS = 300
 """Trace buffer length: a 30 s episode at 10 Hz."""
 
 
+def workspace_normalizer() -> Normalizer:
+    """Action (x, y, z, grip) and ee_pos bounds of the FR3's table workspace: a policy's ranges
+    without a dataset (a bench's random-weight policy)."""
+    return Normalizer.fit(np.array([[0.3, -0.3, 0.0, 0.0], [0.7, 0.3, 0.4, 1.0]]),
+                          np.array([[0.3, -0.3, 0.0], [0.7, 0.3, 0.4]]))
+
+
 @struct.dataclass
 class CastEveryStep(Policy):
     """The baseline of the cast-once rows: the denoising loop reads the float32 weights, which
@@ -52,9 +59,8 @@ def make_runner(variant: str, sampler: str, dtype: str, image_size: int,
     kind, steps = SAMPLERS[sampler]
     config = dataclasses.replace(PAPER, variant=variant, sampler=kind, num_inference_steps=steps,
                                  dtype=dtype, image_size=image_size)
-    normalizer = Normalizer.fit(np.array([[0.3, -0.3, 0.0, 0.0], [0.7, 0.3, 0.4, 1.0]]),
-                                np.array([[0.3, -0.3, 0.0], [0.7, 0.3, 0.4]]))
-    policy = (Policy if cast_once else CastEveryStep)(normalizer=normalizer, config=config, action_dim=4)
+    policy = (Policy if cast_once else CastEveryStep)(normalizer=workspace_normalizer(), config=config,
+                                                      action_dim=4)
     camera = Camera.look_at(eye=(0.5, 0.0, 1.2), target=(0.5, 0.0, 0.0), up=(1.0, 0.0, 0.0),
                             fovy_deg=60.0, height=image_size, width=image_size)
     return Runner(policy=policy, params=policy.init(jax.random.key(0))), camera
