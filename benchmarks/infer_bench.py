@@ -1,7 +1,7 @@
 """Latency of one action chunk at batch 1: observation in, actions out, as on the robot.
 
-For each variant (dp, tfdp), sampler (DDPM-100, DDIM-10, flow-10) and dtype (float32, bfloat16) it times
-one jitted ``Runner.step`` that re-plans: the online trace update (projection, ``accumulate_field``,
+For each variant (dp, tfdp), sampler (DDPM-100, DDIM-10, flow-10) and dtype (float32, bfloat16) it
+times one jitted ``Runner.step`` that re-plans: the online trace update (projection, ``accumulate_field``,
 the painted trace and the focused global image; tfdp only renders them), the observation window,
 the encoders and the sampler's denoising loop. The policy has the paper's networks (ResNet-18-GN
 per stream, UNet (512, 1024, 2048)) with random weights: latency does not depend on their values.
