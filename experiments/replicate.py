@@ -1,8 +1,8 @@
 """Reproduce the paper's tables in simulation: ``python -m experiments.replicate --tables 1,2,q3,q4``.
 
     python -m experiments.replicate [--tables 1,2,q3,q4] [--tasks keyboard,place_cube,drawers]
-        [--eval-seeds 24] [--cells PATTERN ...] [--disturbance 1] [--out DIR] [--dry-run]
-        [--preset P] [the recipe flags of experiments.train] [--set part.field=value ...]
+        [--eval-seeds 24] [--cells PATTERN ...] [--disturbance 1] [--out DIR]
+        [--dry-run | --collect-only] [--preset P] [the recipe flags of experiments.train] [--set part.field=value ...]
 
 The tables need cells (``experiments.cells``): a cell ``task/variant/core`` is one trained policy
 evaluated with one generative core. Table 1 is every task x (dp, dp_histact, tfdp_trace, tfdp) at
@@ -19,7 +19,9 @@ written into the cell's folder as soon as it is done. A cell whose results of th
 the same camera) are there is skipped, and an interrupted cell resumes from its last checkpoint, so
 a replicate run again continues where it stopped. ``--cells`` picks cells by glob patterns ('keyboard/*',
 '*/tfdp/ddim', 'drawers/dp'), so that the work can be spread over several sessions into one
-``--out``; ``--dry-run`` lists the cells and which are finished, and runs nothing.
+``--out``; ``--dry-run`` lists the cells and which are finished, and runs nothing;
+``--collect-only`` collects the chosen cells' demonstrations and stops (before several replicate
+processes share them, ``experiments/replicate_gpu.sh``).
 
 Writes into ``--out`` (default ``runs/replicate_<preset>``, ``..._tilt<DEG>`` with
 ``--global-camera-tilt``): ``runs/<task>/<variant>_<sampler>/`` (the training runs),
@@ -69,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="default: runs/replicate_<preset>, with _tilt<DEG> for a tilted camera")
     parser.add_argument("--dry-run", action="store_true",
                         help="list the cells and which are finished; run nothing, write nothing")
+    parser.add_argument("--collect-only", action="store_true",
+                        help="collect (or find cached) the demonstrations of the chosen cells' tasks, "
+                             "then stop: before several replicates share them (replicate_gpu.sh)")
     train.add_recipe_flags(parser)
     train.add_collection_flags(parser.add_argument_group("demonstrations"))
     renamed(parser, steps="--train-steps (optimiser steps)",
@@ -112,6 +117,28 @@ def status(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> str:
     return f"to run: {' + '.join(left)}" + (f" (resumes {run})" if trained else "")
 
 
+def cell_episodes(args: argparse.Namespace) -> int | None:
+    """The demonstrations a cell collects: --episodes, the smoke job's few, or (None) the task's."""
+    return args.episodes or (train.SMOKE_EPISODES if args.preset == "smoke" else None)
+
+
+def collect_demonstrations(args, chosen: list[cells.Cell], core: str) -> int:
+    """Collects (or finds cached) the demonstrations of every task among ``chosen``, as their
+    cells would; the exit code."""
+    for task in dict.fromkeys(cell.task for cell in chosen):
+        policy, config = cell_configs(args, next(c for c in chosen if c.task == task), core)
+        try:
+            train.job_dataset(task, args.data_root, policy, config, cell_episodes(args),
+                              args.image_size, args.global_camera_tilt)
+        except KeyboardInterrupt:
+            print(f"interrupted while collecting the {task} demonstrations", file=sys.stderr)
+            return 130
+        except (OSError, ValueError) as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 1
+    return 0
+
+
 def run_cell(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> int:
     """Trains (or resumes) and evaluates one cell, skipping what is finished; the exit code."""
     run = cells.run_folder(args.out, cell, core)
@@ -122,9 +149,8 @@ def run_cell(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> int:
         print(f"== {cell.name}: training {run}, evaluating into {clean_folder}", file=sys.stderr, flush=True)
         evaluation = train.EvalOptions(tuple(seeds), sampler=sampler, max_steps=args.eval_max_steps,
                                        out=clean_folder)
-        episodes = args.episodes or (train.SMOKE_EPISODES if args.preset == "smoke" else None)
         code, _ = train.run_job(policy, config, run, task=cell.task, data_root=args.data_root,
-                                episodes=episodes, image_size=args.image_size,
+                                episodes=cell_episodes(args), image_size=args.image_size,
                                 global_camera_tilt=args.global_camera_tilt, evaluation=evaluation,
                                 resume=True, devices=args.devices)
         if code != 0:
@@ -213,6 +239,8 @@ def main(argv=None) -> int:
           file=sys.stderr)
     if args.dry_run:
         return 0
+    if args.collect_only:
+        return collect_demonstrations(args, chosen, core)
     os.makedirs(args.out, exist_ok=True)
     code = 0
     for cell in chosen:

@@ -3,20 +3,27 @@
 #
 #   bash experiments/replicate_gpu.sh UNTIL PATTERN[,PATTERN ...] [REPLICATE OPTION ...]
 #
-# runs `python -m experiments.replicate OPTION ... --cells PATTERN` once per comma-separated
+# first collects the demonstrations of all the patterns' cells in one process
+# (`experiments.replicate OPTION ... --cells PATTERN ... --collect-only`; cached ones are reused),
+# then runs `python -m experiments.replicate OPTION ... --cells PATTERN` once per comma-separated
 # PATTERN, all at once (one process per pattern: their compilations overlap on the host's cores
-# while another trains on the GPU), each logged to runs/replicate_<PATTERN, '/' as '_'>.log and
-# interrupted with SIGINT at the Unix time UNTIL, which checkpoints its training, so that the same
-# call later resumes every unfinished cell. The tasks' demonstrations must be collected first (the
-# processes would each collect them at once). Each process writes the tables of the cells it finds
-# finished when it stops; `experiments.replicate` with the same options and the finished cells'
-# patterns, run anywhere on the results, writes them all (it skips finished cells).
+# while another trains on the GPU), each logged to runs/replicate_<PATTERN, '/' as '_'>.log. Every
+# process is interrupted with SIGINT at the Unix time UNTIL, which checkpoints a training, so that
+# the same call later resumes every unfinished cell. Each process writes the tables of the cells it
+# finds finished when it stops; `experiments.replicate` with the same options and the finished
+# cells' patterns, run anywhere on the results, writes them all (it skips finished cells).
 set -uo pipefail
 until=$1 patterns=$2
 shift 2
-left=$((until - $(date +%s)))
-[ "$left" -gt 0 ] || { echo "$0: UNTIL ($until) has passed" >&2; exit 2; }
+seconds_left() {
+  local left=$((until - $(date +%s)))
+  [ "$left" -gt 0 ] || { echo "$0: UNTIL ($until) has passed" >&2; return 1; }
+  echo "$left"
+}
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # each process takes the memory it needs, not 75 % of it
+left=$(seconds_left) || exit 2
+timeout -s INT "$left" python -m experiments.replicate "$@" --cells ${patterns//,/ } --collect-only || exit
+left=$(seconds_left) || exit 2
 mkdir -p runs
 for pattern in ${patterns//,/ }; do
   timeout -s INT "$left" python -m experiments.replicate "$@" --cells "$pattern" \

@@ -313,6 +313,15 @@ def cache_mismatch(meta: dict, episodes: int, task_config: dict, defaults: dict 
     return None
 
 
+def job_dataset(task: str, data_root: str, policy_config, config, episodes: int | None = None,
+                image_size: int | None = None, global_camera_tilt: float = 0.0) -> str:
+    """The demonstrations ``run_job`` trains on for a sim ``task`` (``task_dataset`` with the
+    job's defaults: the training seed, the policy's image size, the task's number of
+    demonstrations), collected now unless cached."""
+    return task_dataset(task, data_root, config.seed, image_size or policy_config.image_size,
+                        episodes or TASKS[task].demonstrations, global_camera_tilt)
+
+
 def task_dataset(task: str, data_root: str, seed: int, image_size: int, episodes: int,
                  global_camera_tilt: float = 0.0) -> str:
     """The dataset folder ``<data_root>/<task>_<image_size>px[_tilt<T>]_seed<seed>`` of
@@ -457,9 +466,8 @@ def _run_job(policy_config, config, out, *, task, data, data_root, episodes, ima
         if evaluation is not None and task is None:
             raise ValueError("an evaluation needs a sim task (--task)")
         snapshots = SnapshotEvaluation(task, evaluation) if evaluation is not None else None
-        data_dir = data or task_dataset(task, data_root, config.seed,
-                                        image_size or policy_config.image_size,
-                                        episodes or TASKS[task].demonstrations, global_camera_tilt)
+        data_dir = data or job_dataset(task, data_root, policy_config, config, episodes, image_size,
+                                       global_camera_tilt)
         _, state, history, out = run_training(
             policy_config, config, out, data_dir, resume=resume, devices=devices,
             evaluation=snapshots, snapshot_epochs=evaluation.epochs if evaluation else ())

@@ -143,13 +143,15 @@ def test_replicate_gpu_runs_each_pattern_in_its_own_logged_process_with_the_opti
                "--epochs", "150"]
     commands = _run_script(tmp_path, str(until), "keyboard/dp,keyboard/tfdp", *options, script=REPLICATE)
     parser = replicate.build_parser()
+    planned = cells.plan(["1", "2"], ["keyboard"], "ddim")
+    collect = parser.parse_args(commands[0][2:])  # first, one process collects for every pattern
+    assert collect.collect_only and collect.cells == ["keyboard/dp", "keyboard/tfdp"]
     chosen = []
-    for argv in commands:
+    for argv in commands[1:]:
         assert argv[:2] == ["-m", "experiments.replicate"]
         args = parser.parse_args(argv[2:])
         assert (args.tables, args.tasks, args.eval_seeds, args.preset, args.epochs) == (
-            "1,2", "keyboard", "24", "gpu", 150.0)
-        planned = cells.plan(["1", "2"], ["keyboard"], "ddim")
+            "1,2", "keyboard", "24", "gpu", 150.0) and not args.collect_only
         chosen.append([cell.name for cell in cells.select(planned, args.cells)])
     assert sorted(chosen) == [["keyboard/dp/ddim"], ["keyboard/tfdp/ddim"]]
     logs = sorted(path.name for path in (tmp_path / "runs").glob("replicate_*.log"))

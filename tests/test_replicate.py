@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from experiments import evaluate, replicate, tables, train
+from tfdp_jax.presets import PRESETS
+from tfdp_jax.sim.tasks import TASKS
 
 
 def results_of(outcomes, disturbance=0):
@@ -248,3 +250,36 @@ def test_the_figure_draws_dp_beside_tfdp_from_paths_npz_and_is_skipped_without_m
     assert replicate.main(flags) == 0
     assert "skipped the fig4 figures (matplotlib is missing: pip install -e '.[viz]')" in capsys.readouterr().err
     assert (tmp_path / "tables.md").exists() and not (tmp_path / "fig4_keyboard.png").exists()
+
+
+def test_collect_only_gathers_each_chosen_tasks_demonstrations_once_and_trains_nothing(tmp_path, monkeypatch):
+    collected = []
+
+    def dataset(task, data_root, policy, config, episodes, image_size, tilt):
+        collected.append((task, data_root, policy.image_size, config.seed, episodes, image_size, tilt))
+        return os.path.join(data_root, task)
+
+    monkeypatch.setattr(train, "job_dataset", dataset)
+    monkeypatch.setattr(train, "run_job", no_job)
+    monkeypatch.setattr(evaluate, "run_evaluation", no_job)
+    out = str(tmp_path / "out")
+    assert replicate.main(["--tables", "1,2", "--cells", "keyboard/dp", "keyboard/tfdp", "drawers/tfdp",
+                           "--preset", "smoke", "--data-root", str(tmp_path / "data"), "--eval-seeds", "2",
+                           "--out", out, "--collect-only"]) == 0
+    smoke = PRESETS["smoke"]
+    assert collected == [
+        (task, str(tmp_path / "data"), smoke.policy.image_size, smoke.train.seed, train.SMOKE_EPISODES, None, 0.0)
+        for task in ("keyboard", "drawers")]  # the registry's order, each task once
+    assert not os.path.exists(out)
+
+
+def test_the_job_collects_what_collect_only_collects(monkeypatch):
+    """run_job and --collect-only name one dataset: the task's folder with the job's defaults."""
+    calls = []
+    monkeypatch.setattr(train, "task_dataset", lambda *args: calls.append(args) or "data/x")
+    smoke = PRESETS["smoke"]
+    train.job_dataset("keyboard", "data", smoke.policy, smoke.train)
+    train.job_dataset("drawers", "data", smoke.policy, smoke.train, 3, 64, 45.0)
+    demonstrations = TASKS["keyboard"].demonstrations
+    assert calls == [("keyboard", "data", smoke.train.seed, smoke.policy.image_size, demonstrations, 0.0),
+                     ("drawers", "data", smoke.train.seed, 64, 3, 45.0)]
