@@ -2,7 +2,8 @@
 
     python -m experiments.replicate [--tables 1,2,q3,q4] [--tasks keyboard,place_cube,drawers]
         [--eval-seeds 24] [--cells PATTERN ...] [--disturbance 1] [--out DIR]
-        [--dry-run | --collect-only] [--preset P] [the recipe flags of experiments.train] [--set part.field=value ...]
+        [--dry-run | --collect-only] [--preset P] [the recipe flags of experiments.train]
+        [--set part.field=value ...]
 
 The tables need cells (``experiments.cells``): a cell ``task/variant/core`` is one trained policy
 evaluated with one generative core. Table 1 is every task x (dp, dp_histact, tfdp_trace, tfdp) at
