@@ -29,15 +29,14 @@ from tfdp_jax.presets import PRESETS
 from tfdp_jax.sim import make_env
 
 
-def bench(env, policy: Policy, seeds: int, rounds: int) -> dict:
+def bench(env, runner: Runner, seeds: int, rounds: int) -> dict:
     """Compiles the evaluation of ``seeds`` seeds, runs it once untimed and ``rounds`` times."""
-    runner = Runner(policy=policy, params=policy.init(jax.random.key(0)))
     evaluation = compile_evaluation(env, runner, seeds)
     evaluation(runner, range(seeds))
     run_seconds = statistics.median(evaluation(runner, range(seeds), round_ + 1).run_seconds
                                     for round_ in range(rounds))
     steps = env.max_steps
-    chunks = seeds * -(-steps // policy.config.n_action_steps)
+    chunks = seeds * -(-steps // runner.policy.config.n_action_steps)
     return {"seeds": seeds, "max_steps": steps, "compile_s": evaluation.compile_seconds,
             "run_s": run_seconds, "episodes_per_s": seeds / run_seconds,
             "control_steps_per_s": seeds * steps / run_seconds, "chunks_per_s": chunks / run_seconds}
@@ -81,6 +80,7 @@ def main(argv=None) -> None:
     env = make_env("keyboard", **options)
     config = dataclasses.replace(PRESETS[args.preset].policy, variant=args.variant, image_size=args.image_size)
     policy = Policy(normalizer=workspace_normalizer(), config=config, action_dim=4)
+    runner = Runner(policy=policy, params=policy.init(jax.random.key(0)))
     meta = run_meta(benchmark="eval_bench", task="keyboard", variant=args.variant, preset=args.preset,
                     image_size=args.image_size, sampler=config.sampler, n_action_steps=config.n_action_steps,
                     unit="median seconds of one evaluation run; rates summed over its seeds")
@@ -89,7 +89,7 @@ def main(argv=None) -> None:
           flush=True)
     rows = []
     for seeds in args.seeds:
-        rows.append(bench(env, policy, seeds, args.rounds))
+        rows.append(bench(env, runner, seeds, args.rounds))
         print(format_table(rows[-1:]).splitlines()[-1], flush=True)
         save_rows(meta, rows, args.json)
     report(format_table(rows), meta, rows, args.json)

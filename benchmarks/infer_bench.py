@@ -96,7 +96,7 @@ def bench(variant: str, sampler: str, dtype: str, args, cast_once: bool = True) 
     frame = jax.jit(lambda r, s, o: r.frame(s, o)[0])
     rng = jax.random.key(2)
     row = {"variant": variant, "sampler": sampler, "dtype": dtype, "image_size": args.image_size,
-           "weights_cast": "once" if cast_once or dtype == "float32" else "every step"}
+           "weights_cast": None if dtype == "float32" else "once" if cast_once else "every step"}
     row["compile_s"] = compile_seconds(lambda: step(runner, state, obs, rng))
     row["chunk_ms"] = 1e3 * time_call(lambda: step(runner, state, obs, rng), args.rounds)["median"]
     compile_seconds(lambda: frame(runner, state, obs))
@@ -114,8 +114,8 @@ def format_table(rows: list[dict]) -> str:
     for r in rows:
         base = dp.get(config(r))
         overhead = f"{100 * (r['chunk_ms'] / base - 1):+.1f} %" if base and r["variant"] != "dp" else ""
-        cast = "-" if r["dtype"] == "float32" else r["weights_cast"]
-        lines.append(f"| {r['variant']} | {r['sampler']} | {r['dtype']} | {cast} | {r['chunk_ms']:.2f} "
+        lines.append(f"| {r['variant']} | {r['sampler']} | {r['dtype']} | {r['weights_cast'] or '-'} "
+                     f"| {r['chunk_ms']:.2f} "
                      f"| {r['trace_update_ms']:.3f} | {overhead} | {r['compile_s']:.1f} |")
     return "\n".join(lines)
 

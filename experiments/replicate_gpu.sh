@@ -7,13 +7,15 @@
 # (`experiments.replicate OPTION ... --cells PATTERN ... --collect-only`; cached ones are reused),
 # then runs `python -m experiments.replicate OPTION ... --cells PATTERN` once per comma-separated
 # PATTERN, all at once (one process per pattern: their compilations overlap on the host's cores
-# while another trains on the GPU), each logged to runs/replicate_<PATTERN, '/' as '_'>.log. Every
-# process is interrupted with SIGINT at the Unix time UNTIL, which checkpoints a training, so that
-# the same call later resumes every unfinished cell. Each process writes the tables of the cells it
-# finds finished when it stops; `experiments.replicate` with the same options and the finished
-# cells' patterns, run anywhere on the results, writes them all (it skips finished cells).
+# while another trains on the GPU), each logged to runs/replicate_<PATTERN>.log (with '/', '*' and
+# any other character outside [A-Za-z0-9_.-] as '_'). Every process is interrupted with SIGINT at
+# the Unix time UNTIL, which checkpoints a training, so that the same call later resumes every
+# unfinished cell. Each process writes the tables of the cells it finds finished when it stops;
+# `experiments.replicate` with the same options and the finished cells' patterns, run anywhere on
+# the results, writes them all (it skips finished cells).
 set -uo pipefail
-until=$1 patterns=$2
+until=$1
+IFS=, read -r -a patterns <<< "$2"  # as given: a glob such as 'keyboard/*' is replicate's, not the shell's
 shift 2
 seconds_left() {
   local left=$((until - $(date +%s)))
@@ -22,11 +24,11 @@ seconds_left() {
 }
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # each process takes the memory it needs, not 75 % of it
 left=$(seconds_left) || exit 2
-timeout -s INT "$left" python -m experiments.replicate "$@" --cells ${patterns//,/ } --collect-only || exit
+timeout -s INT "$left" python -m experiments.replicate "$@" --cells "${patterns[@]}" --collect-only || exit
 left=$(seconds_left) || exit 2
 mkdir -p runs
-for pattern in ${patterns//,/ }; do
+for pattern in "${patterns[@]}"; do
   timeout -s INT "$left" python -m experiments.replicate "$@" --cells "$pattern" \
-    > "runs/replicate_${pattern//\//_}.log" 2>&1 &
+    > "runs/replicate_${pattern//[^A-Za-z0-9_.-]/_}.log" 2>&1 &
 done
 wait

@@ -141,11 +141,12 @@ def test_replicate_gpu_runs_each_pattern_in_its_own_logged_process_with_the_opti
     until = int(time.time()) + 60
     options = ["--tables", "1,2", "--tasks", "keyboard", "--eval-seeds", "24", "--preset", "gpu",
                "--epochs", "150"]
-    commands = _run_script(tmp_path, str(until), "keyboard/dp,keyboard/tfdp", *options, script=REPLICATE)
+    (tmp_path / "keyboard" / "tfdp_folder").mkdir(parents=True)  # what the shell would glob 'keyboard/tfdp*' to
+    commands = _run_script(tmp_path, str(until), "keyboard/dp,keyboard/tfdp*", *options, script=REPLICATE)
     parser = replicate.build_parser()
     planned = cells.plan(["1", "2"], ["keyboard"], "ddim")
     collect = parser.parse_args(commands[0][2:])  # first, one process collects for every pattern
-    assert collect.collect_only and collect.cells == ["keyboard/dp", "keyboard/tfdp"]
+    assert collect.collect_only and collect.cells == ["keyboard/dp", "keyboard/tfdp*"]
     chosen = []
     for argv in commands[1:]:
         assert argv[:2] == ["-m", "experiments.replicate"]
@@ -153,9 +154,9 @@ def test_replicate_gpu_runs_each_pattern_in_its_own_logged_process_with_the_opti
         assert (args.tables, args.tasks, args.eval_seeds, args.preset, args.epochs) == (
             "1,2", "keyboard", "24", "gpu", 150.0) and not args.collect_only
         chosen.append([cell.name for cell in cells.select(planned, args.cells)])
-    assert sorted(chosen) == [["keyboard/dp/ddim"], ["keyboard/tfdp/ddim"]]
+    assert sorted(chosen) == [["keyboard/dp/ddim"], ["keyboard/tfdp_trace/ddim", "keyboard/tfdp/ddim"]]
     logs = sorted(path.name for path in (tmp_path / "runs").glob("replicate_*.log"))
-    assert logs == ["replicate_keyboard_dp.log", "replicate_keyboard_tfdp.log"]
+    assert logs == ["replicate_keyboard_dp.log", "replicate_keyboard_tfdp_.log"]
 
 
 def test_replicate_gpu_refuses_a_time_that_has_passed(tmp_path):

@@ -273,8 +273,9 @@ def test_collect_only_gathers_each_chosen_tasks_demonstrations_once_and_trains_n
     assert not os.path.exists(out)
 
 
-def test_the_job_collects_what_collect_only_collects(monkeypatch):
-    """run_job and --collect-only name one dataset: the task's folder with the job's defaults."""
+def test_the_job_collects_what_collect_only_collects(tmp_path, monkeypatch):
+    """run_job takes its demonstrations from job_dataset, as --collect-only does, and job_dataset
+    fills in the job's defaults: the training seed, the policy's image size, the task's count."""
     calls = []
     monkeypatch.setattr(train, "task_dataset", lambda *args: calls.append(args) or "data/x")
     smoke = PRESETS["smoke"]
@@ -283,3 +284,12 @@ def test_the_job_collects_what_collect_only_collects(monkeypatch):
     demonstrations = TASKS["keyboard"].demonstrations
     assert calls == [("keyboard", "data", smoke.train.seed, smoke.policy.image_size, demonstrations, 0.0),
                      ("drawers", "data", smoke.train.seed, 64, 3, 45.0)]
+
+    def stop(*args):
+        calls.append(args)
+        raise ValueError("stand-in: no collection")
+
+    monkeypatch.setattr(train, "job_dataset", stop)
+    assert train.run_job(smoke.policy, smoke.train, str(tmp_path / "run"), task="drawers", data_root="data",
+                         episodes=3, image_size=64, global_camera_tilt=45.0)[0] == 2
+    assert calls[-1] == ("drawers", "data", smoke.policy, smoke.train, 3, 64, 45.0)

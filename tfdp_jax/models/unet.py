@@ -46,7 +46,8 @@ from tfdp_jax.models.embedding import CONTINUOUS_TIME_SCALE, StepEncoder
 from tfdp_jax.models.norm import group_norm_by_count
 
 
-FLOAT32_LAYERS = ("final_conv",)
+FINAL_CONV = "final_conv"
+FLOAT32_LAYERS = (FINAL_CONV,)
 """The layers of ``ConditionalUnet1D`` that compute in float32 whatever its ``dtype``."""
 
 
@@ -205,7 +206,7 @@ class ConditionalUnet1D(nn.Module):
             x = residual(width, f"up{level}_res1")(x, step, next(films))
             x = nn.ConvTranspose(width, (4,), strides=(2,), padding=((2, 2),), dtype=self.dtype, name=f"up{level}_upsample")(x)
         x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, self.dtype, name="final_block")(x)
-        return nn.Conv(sample.shape[-1], (1,), dtype=jnp.float32, name="final_conv")(x)
+        return nn.Conv(sample.shape[-1], (1,), dtype=jnp.float32, name=FINAL_CONV)(x)
 
     def _check(self, sample, timesteps, global_cond, conditioning) -> int:
         """Validate the shapes at trace time; return the batch size."""

@@ -101,12 +101,9 @@ class Policy:
 
     def sampling_params(self, params):
         """``params`` as the denoising loop reads them: the UNet's weights cast to the computation
-        dtype once (``models.unet.cast_weights``; the same outputs) rather than by its layers at
-        every step. float32 parameters pass unchanged."""
-        dtype = self.config.jnp_dtype
-        if dtype == jnp.float32:
-            return params
-        return {**params, "unet": cast_weights(params["unet"], dtype)}
+        dtype once (``models.unet.cast_weights``; the same outputs, and no change in float32)
+        rather than by its layers at every step."""
+        return {**params, "unet": cast_weights(params["unet"], self.config.jnp_dtype)}
 
     def loss_per_example(self, params, window: dict[str, jax.Array], keys: jax.Array) -> jax.Array:
         """The sampler's loss of each window, each with its own noise key.
