@@ -28,8 +28,9 @@ from tfdp_jax.training import loop
 from tfdp_jax.training import (CheckpointWriteError, RunFolderError, TrainConfig, checkpoint_manager,
                                load_trained_policy, record_training_data, run_lock, train as train_loop)
 
+# test_training's policy, data and run: one compiled training step for both files
 POLICY = dataclasses.replace(SMOKE, variant="dp")
-SHORT_RUN = TrainConfig(batch_size=4, num_steps=6, warmup_steps=2, learning_rate=1e-3,
+SHORT_RUN = TrainConfig(batch_size=8, num_steps=6, warmup_steps=2, learning_rate=1e-3,
                         checkpoint_every=3, log_every=1, seed=7)
 SIZE = 16
 
