@@ -252,7 +252,8 @@ def test_the_figure_draws_dp_beside_tfdp_from_paths_npz_and_is_skipped_without_m
     assert (tmp_path / "tables.md").exists() and not (tmp_path / "fig4_keyboard.png").exists()
 
 
-def test_collect_only_gathers_each_chosen_tasks_demonstrations_once_and_trains_nothing(tmp_path, monkeypatch):
+def test_collect_only_gathers_each_chosen_tasks_demonstrations_once_and_trains_nothing(tmp_path, monkeypatch,
+                                                                                        capsys):
     collected = []
 
     def dataset(task, data_root, policy, config, episodes, image_size, tilt):
@@ -271,6 +272,18 @@ def test_collect_only_gathers_each_chosen_tasks_demonstrations_once_and_trains_n
         (task, str(tmp_path / "data"), smoke.policy.image_size, smoke.train.seed, train.SMOKE_EPISODES, None, 0.0)
         for task in ("keyboard", "drawers")]  # the registry's order, each task once
     assert not os.path.exists(out)
+
+    def fails(error):
+        def dataset(*args):
+            raise error
+        return dataset
+
+    for error, code in ((ValueError("bad cache"), 2), (OSError("disk full"), 1), (KeyboardInterrupt(), 130)):
+        monkeypatch.setattr(train, "job_dataset", fails(error))
+        assert replicate.main(["--tables", "1", "--cells", "keyboard/dp", "--preset", "smoke",
+                               "--data-root", str(tmp_path / "data"), "--out", out, "--collect-only"]) == code
+        said = capsys.readouterr().err
+        assert (f"error: {error}" if code != 130 else "interrupted while collecting the keyboard") in said
 
 
 def test_the_job_collects_what_collect_only_collects(tmp_path, monkeypatch):
