@@ -10,6 +10,10 @@ For each batch B (envs vmapped in one jitted call):
   scene; reports physics steps per second summed over the batch.
 - ``physics (no vmap)``, batch 1 only: the same scan for one env without ``vmap``, the baseline
   that shows what ``vmap`` costs MJX on the CPU.
+- ``substeps looped`` / ``substeps unrolled``, batch 1 only, no ``vmap``: the
+  same physics steps as a scan over control steps of a scan over ``substeps`` physics steps,
+  the inner scan looped or unrolled (``Env.step`` unrolls it): what nesting one loop of physics
+  steps in another costs to compile and to run.
 - ``control``: a ``lax.scan`` of ``steps`` control steps, each rendering the three cameras
   (``env.observe``) and then stepping the env (IK + ``substeps`` physics steps) towards a fixed
   target; reports control steps per second summed over the batch (and frames = 3 x that).
@@ -49,6 +53,19 @@ def single_physics_call(env, batch: int, steps: int):
     data = env.reset(jax.random.PRNGKey(0)).data
     run = jax.jit(lambda d: jax.lax.scan(lambda d, _: (mjx.step(model, d), None), d, None,
                                          length=steps)[0])
+    return lambda: run(data).qpos
+
+
+def nested_physics_call(env, steps: int, unroll: bool):
+    """One env, ``steps // env.substeps`` control steps of ``env.substeps`` physics steps each."""
+    model = env.mjx_model
+    data = env.reset(jax.random.PRNGKey(0)).data
+
+    def control_step(d, _):
+        return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), d, None,
+                            length=env.substeps, unroll=unroll)[0], None
+
+    run = jax.jit(lambda d: jax.lax.scan(control_step, d, None, length=steps // env.substeps)[0])
     return lambda: run(data).qpos
 
 
@@ -93,7 +110,13 @@ def main(argv=None) -> None:
     for batch in batches:
         cases = [("physics", physics_call, steps * env.substeps), ("control", control_call, steps)]
         if batch == 1:
-            cases.insert(0, ("physics (no vmap)", single_physics_call, steps * env.substeps))
+            cases[:0] = [
+                ("physics (no vmap)", single_physics_call, steps * env.substeps),
+                ("substeps looped", lambda env, _, n: nested_physics_call(env, n, unroll=False),
+                 steps * env.substeps),
+                ("substeps unrolled", lambda env, _, n: nested_physics_call(env, n, unroll=True),
+                 steps * env.substeps),
+            ]
         for what, make, per_call in cases:
             call = make(env, batch, per_call)
             first = compile_seconds(call)
