@@ -25,6 +25,7 @@ and 5 control steps.
 from __future__ import annotations
 
 import argparse
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -56,8 +57,9 @@ def single_physics_call(env, batch: int, steps: int):
     return lambda: run(data).qpos
 
 
-def nested_physics_call(env, steps: int, unroll: bool):
-    """One env, ``steps // env.substeps`` control steps of ``env.substeps`` physics steps each."""
+def nested_physics_call(env, batch: int, steps: int, unroll: bool):
+    """One env (``batch`` is ignored; it is 1), ``steps // env.substeps`` control steps of
+    ``env.substeps`` physics steps each."""
     model = env.mjx_model
     data = env.reset(jax.random.PRNGKey(0)).data
 
@@ -112,9 +114,9 @@ def main(argv=None) -> None:
         if batch == 1:
             cases[:0] = [
                 ("physics (no vmap)", single_physics_call, steps * env.substeps),
-                ("substeps looped", lambda env, _, n: nested_physics_call(env, n, unroll=False),
+                ("substeps looped", functools.partial(nested_physics_call, unroll=False),
                  steps * env.substeps),
-                ("substeps unrolled", lambda env, _, n: nested_physics_call(env, n, unroll=True),
+                ("substeps unrolled", functools.partial(nested_physics_call, unroll=True),
                  steps * env.substeps),
             ]
         for what, make, per_call in cases:

@@ -125,24 +125,19 @@ def cell_episodes(args: argparse.Namespace) -> int | None:
 
 def collect_demonstrations(args, chosen: list[cells.Cell], core: str) -> int:
     """Collects (or finds cached) the demonstrations of every task among ``chosen``, as their
-    cells would; the exit code, as ``train.run_job``'s (2 a bad input, 1 a fault, 130 Ctrl-C)."""
+    cells would; the exit code, as ``evaluate.exit_code`` gives it (2 a bad input, 1 a fault,
+    130 Ctrl-C)."""
     first_cells = {}
     for cell in chosen:
         first_cells.setdefault(cell.task, cell)
     for task, cell in first_cells.items():
         policy, config = cell_configs(args, cell, core)
-        try:
-            train.job_dataset(task, args.data_root, policy, config, cell_episodes(args),
-                              args.image_size, args.global_camera_tilt)
-        except KeyboardInterrupt:
-            print(f"interrupted while collecting the {task} demonstrations", file=sys.stderr)
-            return 130
-        except ValueError as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 2
-        except OSError as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 1
+        code, _ = evaluate.exit_code(
+            lambda: train.job_dataset(task, args.data_root, policy, config, cell_episodes(args),
+                                      args.image_size, args.global_camera_tilt),
+            f"the {task} demonstrations are not all collected; rerun to collect the rest")
+        if code != 0:
+            return code
     return 0
 
 

@@ -283,7 +283,7 @@ def test_collect_only_gathers_each_chosen_tasks_demonstrations_once_and_trains_n
         assert replicate.main(["--tables", "1", "--cells", "keyboard/dp", "--preset", "smoke",
                                "--data-root", str(tmp_path / "data"), "--out", out, "--collect-only"]) == code
         said = capsys.readouterr().err
-        assert (f"error: {error}" if code != 130 else "interrupted while collecting the keyboard") in said
+        assert (f"error: {error}" if code != 130 else "interrupted: the keyboard demonstrations") in said
 
 
 def test_the_job_collects_what_collect_only_collects(tmp_path, monkeypatch):
