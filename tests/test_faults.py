@@ -338,13 +338,20 @@ def test_ctrl_c_during_training_checkpoints_the_finished_steps(dataset, tmp_path
     assert checkpoint_manager(out, SHORT_RUN).latest_step() == 4
 
 
-@pytest.mark.parametrize("sigints, at, saved", [(1, 5, 5), (2, 5, 3), (2, 2, None)])
-def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monkeypatch, sigints, at, saved):
-    """SIGINTs (Ctrl-C, ``timeout -s INT``) that land after step ``at`` has taken (donated) the
-    state and before the loop holds the new one. One is held: the step finishes and is
-    checkpointed. A second interrupts at once, losing that step's state and the state it was
-    given: the run stops without a save, on its last checkpoint (step 3, or none before step 3),
-    and says so. Resuming trains only what is left."""
+@pytest.fixture
+def sigint_disposition():
+    """Sets SIGINT's handler for one test (``set_to(handler)``) and restores it after.
+
+    What pytest inherits is not fixed: a shell without job control starts its background commands
+    with SIGINT ignored (POSIX), and the loop leaves an ignored SIGINT as it is."""
+    previous = signal.getsignal(signal.SIGINT)
+    yield lambda handler: signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGINT, previous)
+
+
+def _sigints_after_step(monkeypatch, at: int, sigints: int) -> None:
+    """Makes the loop's train step send the process ``sigints`` SIGINTs once its call number
+    ``at`` has returned (the state donated, the new one not yet held by the loop)."""
     make_step = loop.make_train_step
 
     def make_interrupted_step(*args, **kwargs):
@@ -360,6 +367,18 @@ def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monke
         return interrupted_step
 
     monkeypatch.setattr(loop, "make_train_step", make_interrupted_step)
+
+
+@pytest.mark.parametrize("sigints, at, saved", [(1, 5, 5), (2, 5, 3), (2, 2, None)])
+def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monkeypatch, sigint_disposition,
+                                                       sigints, at, saved):
+    """SIGINTs (Ctrl-C, ``timeout -s INT``) that land after step ``at`` has taken (donated) the
+    state and before the loop holds the new one. One is held: the step finishes and is
+    checkpointed. A second interrupts at once, losing that step's state and the state it was
+    given: the run stops without a save, on its last checkpoint (step 3, or none before step 3),
+    and says so. Resuming trains only what is left."""
+    sigint_disposition(signal.default_int_handler)
+    _sigints_after_step(monkeypatch, at, sigints)
     out = str(tmp_path / "run")
     said = []
     with pytest.raises(KeyboardInterrupt):
@@ -370,10 +389,23 @@ def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monke
     assert said == ([] if sigints == 1 else
                     [f"a second interrupt stopped step {at} before its state returned: {stays}"])
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    monkeypatch.setattr(loop, "make_train_step", make_step)
+    monkeypatch.undo()
     _, state, history = train_loop(POLICY, dataset, out, SHORT_RUN, resume=True)
     np.testing.assert_array_equal(history["step"], np.arange((saved or 0) + 1, 7))
     assert int(state.step) == 6
+
+
+def test_an_ignored_sigint_stays_ignored_and_the_run_trains_to_its_end(dataset, tmp_path, monkeypatch,
+                                                                      sigint_disposition):
+    """A run started with SIGINT ignored (``nohup``, a background job of a shell without job
+    control) is not stopped by one: the loop installs no handler over it."""
+    sigint_disposition(signal.SIG_IGN)
+    _sigints_after_step(monkeypatch, at=2, sigints=2)
+    out = str(tmp_path / "run")
+    _, state, history = train_loop(POLICY, dataset, out, SHORT_RUN)
+    np.testing.assert_array_equal(history["step"], np.arange(1, 7))
+    assert int(state.step) == 6 and checkpoint_manager(out, SHORT_RUN).latest_step() == 6
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 
 
 def test_ctrl_c_in_the_job_exits_130_and_says_how_to_continue(tmp_path, monkeypatch, capsys):
