@@ -12,8 +12,9 @@ For each batch B (envs vmapped in one jitted call):
   that shows what ``vmap`` costs MJX on the CPU.
 - ``substeps looped`` / ``substeps unrolled``, batch 1 only, no ``vmap``: the
   same physics steps as a scan over control steps of a scan over ``substeps`` physics steps,
-  the inner scan looped or unrolled (``Env.step`` unrolls it): what nesting one loop of physics
-  steps in another costs to compile and to run.
+  the inner scan looped or unrolled: what nesting one loop of physics steps in another costs to
+  compile and to run. ``looped, LICM off``: looped, compiled by ``tfdp_jax.sim.compiling.jit``
+  (on the CPU without XLA's while-loop-invariant code motion), as the env's rollouts are.
 - ``control``: a ``lax.scan`` of ``steps`` control steps, each rendering the three cameras
   (``env.observe``) and then stepping the env (IK + ``substeps`` physics steps) towards a fixed
   target; reports control steps per second summed over the batch (and frames = 3 x that).
@@ -33,7 +34,7 @@ import numpy as np
 from mujoco import mjx
 
 from benchmarks.timing import compile_seconds, run_meta, save_rows, time_call
-from tfdp_jax.sim import make_env
+from tfdp_jax.sim import compiling, make_env
 
 
 def physics_call(env, batch: int, steps: int):
@@ -57,9 +58,9 @@ def single_physics_call(env, batch: int, steps: int):
     return lambda: run(data).qpos
 
 
-def nested_physics_call(env, batch: int, steps: int, unroll: bool):
+def nested_physics_call(env, batch: int, steps: int, unroll: bool, jit=jax.jit):
     """One env (``batch`` is ignored; it is 1), ``steps // env.substeps`` control steps of
-    ``env.substeps`` physics steps each."""
+    ``env.substeps`` physics steps each, compiled by ``jit``."""
     model = env.mjx_model
     data = env.reset(jax.random.PRNGKey(0)).data
 
@@ -67,7 +68,7 @@ def nested_physics_call(env, batch: int, steps: int, unroll: bool):
         return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), d, None,
                             length=env.substeps, unroll=unroll)[0], None
 
-    run = jax.jit(lambda d: jax.lax.scan(control_step, d, None, length=steps // env.substeps)[0])
+    run = jit(lambda d: jax.lax.scan(control_step, d, None, length=steps // env.substeps)[0])
     return lambda: run(data).qpos
 
 
@@ -118,6 +119,8 @@ def main(argv=None) -> None:
                  steps * env.substeps),
                 ("substeps unrolled", functools.partial(nested_physics_call, unroll=True),
                  steps * env.substeps),
+                ("looped, LICM off", functools.partial(nested_physics_call, unroll=False,
+                                                       jit=compiling.jit), steps * env.substeps),
             ]
         for what, make, per_call in cases:
             call = make(env, batch, per_call)

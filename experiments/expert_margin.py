@@ -26,7 +26,7 @@ from experiments.compilation_cache import use_compilation_cache
 from tfdp_jax.eval import device_description
 from tfdp_jax.files import write_json
 from tfdp_jax.presets import override
-from tfdp_jax.sim import TASKS, make_env
+from tfdp_jax.sim import TASKS, compiling, make_env
 from tfdp_jax.sim.demos import expert_start, plan_actions, rollout
 
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     env = make_env(args.task, **args.overrides)
     axis = AXES[args.axis]
 
-    @jax.jit
+    @compiling.jit
     def episode(rng, offset):
         state, plan = expert_start(env, rng)
         actions = plan_actions(plan, env.max_steps)

@@ -28,6 +28,7 @@ HEAVIEST_FIRST = (
     "test_pipeline.py",
     "test_faults.py",
     "test_import_data.py",
+    "test_sim_compiling.py",
     "test_sim_place_cube.py",
     "test_policy.py",
     "test_models.py",

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from tfdp_jax.sim import demos, disturbance, make_env
+from tfdp_jax.sim import compiling, demos, disturbance, make_env
 from tfdp_jax.sim.robot import scene
 from tfdp_jax.sim.tasks import drawers, keyboard, place_cube
 
@@ -321,7 +321,7 @@ def test_the_expert_succeeds_in_a_disturbed_scene_with_distractors_on_the_keys()
     env = make_env("keyboard", image_size=IMAGE, disturbance=LEVEL, max_steps=140)
     k_reset, k_plan = jax.random.split(jax.random.PRNGKey(3))
 
-    @jax.jit
+    @compiling.jit
     def episode(k_reset, k_plan):
         state = env.reset(k_reset)
         drawn = dict(state.info["disturbance"])

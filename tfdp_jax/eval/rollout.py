@@ -21,7 +21,8 @@ leaves it unbatched and the runner's re-planning ``lax.cond`` stays a branch tha
 together every n_action_steps, not a select that would run the policy at every step. A finished
 episode (success or failure, both latched by the env) is frozen, so its outcome, events and step
 count are those at the moment it ended. The whole evaluation is one XLA program, compiled ahead of
-time (``compile_evaluation``) so that compile time and run time are measured apart. With
+time (``compile_evaluation``, on the CPU with the env's substeps looped as
+``tfdp_jax.sim.compiling`` describes) so that compile time and run time are measured apart. With
 ``on_steps`` it reports its progress to the host as it runs (``jax.debug.callback`` every
 ``report_every`` control steps).
 
@@ -41,6 +42,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+
+from tfdp_jax.sim import compiling
 
 RESET_STREAM = 20_000_000
 """The key stream of evaluation resets, apart from the demonstrations' seeds."""
@@ -260,9 +263,11 @@ def compile_evaluation(env, runner, num_seeds: int, **options) -> CompiledEvalua
     began = time.perf_counter()
     runner_shapes = jax.tree.map(
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=getattr(x, "weak_type", False)), runner)
-    compiled = jax.jit(rollout).lower(
-        runner_shapes, jax.ShapeDtypeStruct((num_seeds,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32),
-        jax.ShapeDtypeStruct((num_seeds, 2), jnp.uint32)).compile()
+    with compiling.looped_substeps():
+        lowered = jax.jit(rollout).lower(
+            runner_shapes, jax.ShapeDtypeStruct((num_seeds,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32),
+            jax.ShapeDtypeStruct((num_seeds, 2), jnp.uint32))
+    compiled = lowered.compile(compiling.compiler_options())
     return CompiledEvaluation(compiled=compiled, num_seeds=num_seeds,
                               compile_seconds=time.perf_counter() - began)
 

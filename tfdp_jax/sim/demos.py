@@ -15,7 +15,7 @@ import json
 import jax
 import jax.numpy as jnp
 
-from tfdp_jax.sim import expert
+from tfdp_jax.sim import compiling, expert
 from tfdp_jax.sim.env import Env, State
 
 
@@ -74,9 +74,10 @@ def expert_start(env: Env, rng: jax.Array) -> tuple[State, expert.Plan]:
     return state, env.expert_plan(state, jax.random.split(rng)[1])
 
 
-@functools.partial(jax.jit, static_argnums=(0, 3))
+@functools.partial(compiling.jit, static_argnums=(0, 3))
 def recorded_rollout(env: Env, state: State, actions: jax.Array, render: bool = True):
-    """``rollout`` of ``actions`` (T, 4) from ``state``, compiled: ``(outcome(final), trajectory)``.
+    """``rollout`` of ``actions`` (T, 4) from ``state``, compiled (by ``compiling.jit``: on the CPU
+    with the physics substeps looped): ``(outcome(final), trajectory)``.
 
     One program per (env, T, render), the largest of collection: the expert's episodes run it
     with their plan's actions, and any scripted action sequence of the same length (a test of a
@@ -101,7 +102,7 @@ def _expert_setups(env: Env, keys: jax.Array):
     return jax.vmap(lambda rng: _expert_setup(env, rng))(keys)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 3))
+@functools.partial(compiling.jit, static_argnums=(0, 3))
 def _recorded_rollouts(env: Env, states: State, actions: jax.Array, render: bool):
     return jax.vmap(lambda s, a: recorded_rollout(env, s, a, render))(states, actions)
 

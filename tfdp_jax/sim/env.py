@@ -8,6 +8,7 @@ target in the base frame and a gripper command in [0, 1] (0 open, 1 closed). It
 2. turns it into joint commands by differential IK (``controller.ik_command``);
 3. runs ``substeps`` physics steps (``mjx.step``), the servo targets ramping linearly from the previous command to
    the new one, and lets the task watch every substep (``_after_substep``: key presses, grasps);
+   the substeps are unrolled, or looped in programs compiled by ``tfdp_jax.sim.compiling.jit``;
 4. marks the episode failed and keeps the previous physics state if the new one is not finite;
 5. lets the task update ``success``, ``failed`` and ``stage`` (``_evaluate``).
 
@@ -36,6 +37,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from tfdp_jax.sim import compiling
 from tfdp_jax.sim import disturbance as disturbance_lib
 from tfdp_jax.sim import expert
 from tfdp_jax.sim.robot import controller as control
@@ -299,9 +301,10 @@ class Env(abc.ABC):
             s = s.replace(data=mjx.step(self.episode_model(s.info), s.data.replace(ctrl=ctrl)))
             return self._after_substep(s), None
 
-        # Unrolled: XLA:CPU runs a loop of physics steps nested in the caller's scan ~50x slower.
+        # Looped only in programs compiled for it (``tfdp_jax.sim.compiling``): elsewhere XLA:CPU
+        # runs a loop of physics steps nested in the caller's loop ~90x slower than unrolled.
         stepped, _ = jax.lax.scan(substep, state, jnp.arange(self.substeps, dtype=jnp.float32),
-                                  unroll=True)
+                                  unroll=not compiling.substeps_looped())
         finite = jnp.all(jnp.isfinite(stepped.data.qpos)) & jnp.all(jnp.isfinite(stepped.data.qvel))
         stepped = jax.tree.map(lambda new, old: jnp.where(finite, new, old), stepped, state)
 
