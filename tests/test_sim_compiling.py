@@ -40,7 +40,7 @@ def _substep_unrolls(jaxpr) -> list:
 
 
 def test_the_substeps_loop_only_while_tracing_for_a_looped_program(env):
-    state = env.reset(jax.random.PRNGKey(0))
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # tracing needs only the shapes
     action = jnp.asarray([0.5, 0.0, 0.3, 1.0])
     assert not compiling.substeps_looped()
     assert _substep_unrolls(jax.make_jaxpr(env.step)(state, action).jaxpr) == [2]
