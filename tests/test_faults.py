@@ -340,7 +340,7 @@ def test_ctrl_c_during_training_checkpoints_the_finished_steps(dataset, tmp_path
 
 @pytest.fixture
 def sigint_disposition():
-    """Sets SIGINT's handler for one test (``set_to(handler)``) and restores it after.
+    """A function that sets SIGINT's handler for the test; the handler before is restored after.
 
     What pytest inherits is not fixed: a shell without job control starts its background commands
     with SIGINT ignored (POSIX), and the loop leaves an ignored SIGINT as it is."""
@@ -397,8 +397,9 @@ def test_ctrl_c_while_a_step_runs_checkpoints_that_step(dataset, tmp_path, monke
 
 def test_an_ignored_sigint_stays_ignored_and_the_run_trains_to_its_end(dataset, tmp_path, monkeypatch,
                                                                       sigint_disposition):
-    """A run started with SIGINT ignored (``nohup``, a background job of a shell without job
-    control) is not stopped by one: the loop installs no handler over it."""
+    """A run started with SIGINT ignored (a background job of a shell without job control, or
+    the child of a process that ignores it) is not stopped by one: the loop installs no handler
+    over it."""
     sigint_disposition(signal.SIG_IGN)
     _sigints_after_step(monkeypatch, at=2, sigints=2)
     out = str(tmp_path / "run")
