@@ -54,6 +54,22 @@ def test_the_substeps_loop_only_while_tracing_for_a_looped_program(env):
     assert not compiling.substeps_looped()
 
 
+def test_inside_another_program_the_outer_compilation_decides(env):
+    """``compiling.jit`` called while another program traces is traced inline, in that program's
+    setting: unrolled under a plain ``jax.jit`` (whose default passes would run a loop slowly),
+    looped where the outer program loops them."""
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    actions = jnp.zeros((CONTROL_STEPS, 4))
+
+    def outer():  # a new function per trace: JAX caches a function's trace by its arguments alone
+        return lambda state, actions: demos.recorded_rollout(env, state, actions, False)
+
+    assert _substep_unrolls(jax.make_jaxpr(outer())(state, actions).jaxpr) == [2]
+    with compiling.looped_substeps():
+        looped = _substep_unrolls(jax.make_jaxpr(outer())(state, actions).jaxpr)
+    assert looped == ([1] if jax.default_backend() == "cpu" else [2])
+
+
 def test_a_looped_program_steps_the_env_as_the_unrolled_one(env):
     key = jax.random.PRNGKey(4)
     state, plan = jax.jit(lambda k: demos.expert_start(env, k))(key)

@@ -14,7 +14,9 @@ fast as unrolled and compiles in less than half the time (the figures are in
   ``jax.jit`` of a function that steps an env) gets them unrolled, never the slow combination.
 
 A program compiled ahead of time (``jax.jit(f).lower(...).compile()``) does the same with
-``looped_substeps()`` around the lowering and ``compile(compiler_options())``.
+``looped_substeps()`` around the lowering and ``compile(compiler_options())``. JAX caches a jitted
+function's trace by its arguments, not by this setting, so a function under a plain ``jax.jit``
+that steps an env should not be called both inside and outside such programs.
 """
 
 from __future__ import annotations
@@ -59,19 +61,24 @@ def looped_substeps():
 def jit(fun=None, **jit_kwargs):
     """``jax.jit(fun, **jit_kwargs)`` for a program that steps an env (see the module docstring).
 
-    Usable as ``jit(f)``, ``@jit`` or ``@functools.partial(jit, static_argnums=0)``. The backend is
-    looked up at the first call, not at decoration, so importing a module that uses it does not
-    start JAX's backends.
+    Usable as ``jit(f)``, ``@jit`` or ``@functools.partial(jit, static_argnums=0)``. Called inside
+    another program's trace, it traces ``fun`` there, inline: the outer program's compilation
+    decides whether the substeps loop (a plain ``jax.jit`` around it keeps them unrolled). The
+    backend is looked up at the first call, not at decoration, so importing a module that uses it
+    does not start JAX's backends.
     """
     if fun is None:
         return functools.partial(jit, **jit_kwargs)
-    jitted = []
+
+    @functools.cache
+    def jitted():
+        return jax.jit(fun, compiler_options=compiler_options(), **jit_kwargs)
 
     @functools.wraps(fun)
     def call(*args, **kwargs):
-        if not jitted:
-            jitted.append(jax.jit(fun, compiler_options=compiler_options(), **jit_kwargs))
+        if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves((args, kwargs))):
+            return fun(*args, **kwargs)
         with looped_substeps():
-            return jitted[0](*args, **kwargs)
+            return jitted()(*args, **kwargs)
 
     return call
