@@ -231,7 +231,10 @@ _TWO_DEVICES = textwrap.dedent("""
 
 
 def test_two_devices_reproduce_one_device(dataset_dir, uninterrupted, tmp_path):
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+    """The 2-device run compiles unoptimised (LLVM -O0): its 6 steps take no time, its compilation
+    about 60 % of the optimised one's; the code's float rounding may differ, within the bound."""
+    flags = "--xla_force_host_platform_device_count=2 --xla_backend_optimization_level=0"
+    env = dict(os.environ, XLA_FLAGS=flags,
                PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""),
                JAX_COMPILATION_CACHE_DIR=os.path.join(REPO, ".jax_cache"),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")

@@ -9,7 +9,6 @@ inference sees the centre crop of the same size.
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -23,20 +22,24 @@ from tfdp_jax.policy.network import PolicyNetwork
 from tfdp_jax.policy.normalizer import Normalizer
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
-def initial_params(config: PolicyConfig, action_dim: int, rng: jax.Array):
+def _initial_params(config: PolicyConfig, action_dim: int, rng: jax.Array):
     """Flax's initialisation of the ``PolicyNetwork`` of ``config`` for actions of size
-    ``action_dim``, from ``rng`` (a key), as one compiled program.
-
-    Run eagerly, Flax compiles every layer's initialiser as a program of its own, each too short
-    for the persistent compilation cache, so that every process paid them again; as one program
-    the cache keeps it, and policies whose networks are equal (whatever their sampler or seed)
-    share it.
-    """
+    ``action_dim``, from ``rng`` (a key)."""
     obs = {s: jnp.zeros((1, config.obs_steps, *config.crop_size, 3), jnp.float32) for s in config.streams}
     obs["ee_pos"] = jnp.zeros((1, config.obs_steps, 3), jnp.float32)
     x = jnp.zeros((1, config.prediction_horizon, action_dim), jnp.float32)
     return PolicyNetwork(config).init(rng, obs, x, jnp.zeros((1,), jnp.int32))["params"]
+
+
+# ``_initial_params`` as one compiled program. Run eagerly, Flax compiles every layer's
+# initialiser as a program of its own, each too short for the persistent compilation cache, so that
+# every process paid them again; as one program the cache keeps it, and policies whose networks
+# are equal (whatever their sampler or seed) share it. It runs once per process, and its
+# compilation (a threefry per parameter array, about 1700 fusions for the smoke networks) costs far
+# more than its run: the backend compiles it unoptimised (LLVM -O0), in half the time (figures in
+# benchmarks/RESULTS.md, "The test suite").
+initial_params = jax.jit(_initial_params, static_argnums=(0, 1),
+                         compiler_options={"xla_backend_optimization_level": 0})
 
 
 @struct.dataclass
@@ -73,8 +76,12 @@ class Policy:
         return make_sampler(cfg.sampler, cfg.num_train_steps, cfg.num_inference_steps, cfg.clip_sample)
 
     def init(self, rng: jax.Array):
-        """Fresh parameters for observations of the configured crop size (``initial_params``)."""
-        return initial_params(self.config, self.action_dim, rng)
+        """Fresh parameters for observations of the configured crop size (``initial_params``).
+
+        Called inside another program's trace (``jax.eval_shape`` of a train state, say), it traces
+        the initialisation there: JAX takes compiler options on top-level programs only."""
+        init = _initial_params if isinstance(rng, jax.core.Tracer) else initial_params
+        return init(self.config, self.action_dim, rng)
 
     def model_inputs(self, obs: dict[str, jax.Array]) -> dict[str, jax.Array]:
         """uint8 images -> float32 [0, 1]; ee_pos -> [-1, 1]; only the variant's streams."""
