@@ -16,6 +16,7 @@ from flax import struct
 
 from tfdp_jax.diffusion import make_sampler
 from tfdp_jax.data import center_crop
+from tfdp_jax.jitting import top_level_jit
 from tfdp_jax.models import cast_weights
 from tfdp_jax.policy.config import PolicyConfig
 from tfdp_jax.policy.network import PolicyNetwork
@@ -38,8 +39,10 @@ def _initial_params(config: PolicyConfig, action_dim: int, rng: jax.Array):
 # compilation (a threefry per parameter array, about 1700 fusions for the smoke networks) costs far
 # more than its run: the backend compiles it unoptimised (LLVM -O0), in half the time (figures in
 # benchmarks/RESULTS.md, "The test suite").
-initial_params = jax.jit(_initial_params, static_argnums=(0, 1),
-                         compiler_options={"xla_backend_optimization_level": 0})
+# Called inside another program's trace (``jax.eval_shape`` of a train state, say), it traces the
+# initialisation there (``top_level_jit``).
+initial_params = top_level_jit(_initial_params, static_argnums=(0, 1),
+                               compiler_options={"xla_backend_optimization_level": 0})
 
 
 @struct.dataclass
@@ -76,12 +79,8 @@ class Policy:
         return make_sampler(cfg.sampler, cfg.num_train_steps, cfg.num_inference_steps, cfg.clip_sample)
 
     def init(self, rng: jax.Array):
-        """Fresh parameters for observations of the configured crop size (``initial_params``).
-
-        Called inside another program's trace (``jax.eval_shape`` of a train state, say), it traces
-        the initialisation there: JAX takes compiler options on top-level programs only."""
-        init = _initial_params if isinstance(rng, jax.core.Tracer) else initial_params
-        return init(self.config, self.action_dim, rng)
+        """Fresh parameters for observations of the configured crop size (``initial_params``)."""
+        return initial_params(self.config, self.action_dim, rng)
 
     def model_inputs(self, obs: dict[str, jax.Array]) -> dict[str, jax.Array]:
         """uint8 images -> float32 [0, 1]; ee_pos -> [-1, 1]; only the variant's streams."""

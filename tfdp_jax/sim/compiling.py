@@ -27,6 +27,8 @@ import functools
 
 import jax
 
+from tfdp_jax.jitting import top_level_jit
+
 _LOOPED = contextvars.ContextVar("tfdp_jax_substeps_looped", default=False)
 
 # The pass whose hoisting, in a loop nested in a loop, makes XLA:CPU run MJX's contacts slowly.
@@ -62,23 +64,11 @@ def jit(fun=None, **jit_kwargs):
     """``jax.jit(fun, **jit_kwargs)`` for a program that steps an env (see the module docstring).
 
     Usable as ``jit(f)``, ``@jit`` or ``@functools.partial(jit, static_argnums=0)``. Called inside
-    another program's trace, it traces ``fun`` there, inline: the outer program's compilation
-    decides whether the substeps loop (a plain ``jax.jit`` around it keeps them unrolled). The
-    backend is looked up at the first call, not at decoration, so importing a module that uses it
-    does not start JAX's backends.
+    another program's trace, it traces ``fun`` there, inline (``tfdp_jax.jitting.top_level_jit``):
+    the outer program's compilation decides whether the substeps loop (a plain ``jax.jit`` around
+    it keeps them unrolled). The backend is looked up at the first call, not at decoration, so
+    importing a module that uses it does not start JAX's backends.
     """
     if fun is None:
         return functools.partial(jit, **jit_kwargs)
-
-    @functools.cache
-    def jitted():
-        return jax.jit(fun, compiler_options=compiler_options(), **jit_kwargs)
-
-    @functools.wraps(fun)
-    def call(*args, **kwargs):
-        if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves((args, kwargs))):
-            return fun(*args, **kwargs)
-        with looped_substeps():
-            return jitted()(*args, **kwargs)
-
-    return call
+    return top_level_jit(fun, compiler_options=compiler_options, context=looped_substeps, **jit_kwargs)
