@@ -33,14 +33,12 @@ def _initial_params(config: PolicyConfig, action_dim: int, rng: jax.Array):
 
 
 # ``_initial_params`` as one compiled program. Run eagerly, Flax compiles every layer's
-# initialiser as a program of its own, each too short for the persistent compilation cache, so that
-# every process paid them again; as one program the cache keeps it, and policies whose networks
-# are equal (whatever their sampler or seed) share it. It runs once per process, and its
-# compilation (a threefry per parameter array, about 1700 fusions for the smoke networks) costs far
-# more than its run: the backend compiles it unoptimised (LLVM -O0), in half the time (figures in
-# benchmarks/RESULTS.md, "The test suite").
-# Called inside another program's trace (``jax.eval_shape`` of a train state, say), it traces the
-# initialisation there (``top_level_jit``).
+# initialiser as a program of its own, each too short for the persistent compilation cache; as one
+# program the cache keeps it, and policies whose networks are equal (whatever their sampler or
+# seed) share it. It runs once per process, and its compilation (a threefry per parameter array,
+# about 1700 fusions for the smoke networks) costs far more than its run: the backend compiles it
+# unoptimised (LLVM -O0), in half the time (benchmarks/RESULTS.md, "The test suite"). Inside
+# another program's trace (``jax.eval_shape`` of a train state) it traces inline.
 initial_params = top_level_jit(_initial_params, static_argnums=(0, 1),
                                compiler_options={"xla_backend_optimization_level": 0})
 
