@@ -1,8 +1,9 @@
 """The package's layers import downwards only (``DESIGN.md``): read from each module's source.
 
 Top to bottom: eval, training, policy, models, diffusion, data, sim, trace, and under them all
-``files`` (atomic writes), which imports nothing of the package. ``trace``, ``diffusion`` and
-``models`` import nothing else of the package but ``files``; ``sim`` imports only ``trace``.
+``files`` (atomic writes) and ``jitting`` (``top_level_jit``), which import nothing of the
+package. ``trace``, ``diffusion`` and ``models`` import nothing else of the package but those two;
+``sim`` imports only ``trace`` and those two.
 """
 
 import ast
@@ -11,9 +12,10 @@ import pathlib
 import pytest
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "tfdp_jax"
-ORDER = ["eval", "training", "policy", "models", "diffusion", "data", "sim", "trace", "files"]
+ORDER = ["eval", "training", "policy", "models", "diffusion", "data", "sim", "trace", "files", "jitting"]
+BASE = {"files", "jitting"}
 ALLOWED = {layer: set(ORDER[i + 1:]) for i, layer in enumerate(ORDER)}
-ALLOWED.update(trace={"files"}, diffusion={"files"}, models={"files"}, sim={"trace", "files"})
+ALLOWED.update(trace=BASE, diffusion=BASE, models=BASE, sim={"trace"} | BASE, files=set())
 
 
 def _package_imports(path: pathlib.Path) -> set[str]:
