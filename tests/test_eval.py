@@ -19,7 +19,7 @@ from flax import struct
 
 from experiments.cli import parse_seeds
 from experiments.evaluate import summary_line, with_action_steps, with_sampler
-from tfdp_jax.eval import (Rollouts, compile_evaluation, episode_keys, failure_of, make_rollout,
+from tfdp_jax.eval import (Rollouts, compile_evaluation, episode_keys, failure_of,
                            plot_trajectories, summary, trace_view_frames, write_video)
 from tfdp_jax.policy import SMOKE, Normalizer, Policy, Runner
 from tfdp_jax.sim import MAX_EVENTS, make_env
@@ -97,16 +97,14 @@ def _subjaxprs(eqn):
                 yield v
 
 
-def test_the_evaluation_is_one_compiled_call_that_replans_in_a_branch(short_env, runner, pair):
+def test_the_evaluation_is_one_compiled_call_that_replans_in_a_branch(runner, pair):
     evaluation, rollouts = pair
     assert isinstance(evaluation.compiled, jax.stages.Compiled) and evaluation.compile_seconds > 0
     assert rollouts.run_seconds > 0 and rollouts.compile_seconds == evaluation.compile_seconds
     assert rollouts.tcp_path.shape == (2, SHORT_STEPS, 3) and rollouts.actions.shape == (2, SHORT_STEPS, 4)
     assert rollouts.events.shape == (2, MAX_EVENTS) and rollouts.frames is None
     # the policy (its convolutions) sits in a lax.cond branch, not in a select run every step
-    jaxpr = jax.make_jaxpr(make_rollout(short_env, over_seeds="vmap"))(
-        runner, jnp.zeros((2,), jnp.int32), jnp.int32(0), jnp.zeros((2, 2), jnp.uint32))
-    assert _cond_branches_with(jaxpr.jaxpr, "conv_general_dilated") >= 1
+    assert _cond_branches_with(evaluation.jaxpr.jaxpr, "conv_general_dilated") >= 1
     with pytest.raises(ValueError, match=r"seeds must have shape \(2,\)"):
         evaluation(runner, [1, 2, 3])
 

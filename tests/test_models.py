@@ -30,6 +30,12 @@ def init_key(seed: int) -> jax.Array:
     return jax.random.key(seed, impl="rbg")
 
 
+def compiled_init(module):
+    """``module.init`` compiled at XLA's lowest optimisation level: it runs once, so its compiling is
+    what costs (as ``tfdp_jax.policy.initial_params``)."""
+    return jax.jit(module.init, compiler_options={"xla_backend_optimization_level": 0})
+
+
 def count(params) -> int:
     return sum(int(np.prod(leaf.shape)) for leaf in jax.tree.leaves(params))
 
@@ -56,7 +62,7 @@ def resnet18_shapes_by_hand() -> list[tuple[int, ...]]:
 
 @pytest.fixture(scope="module")
 def encoder_params():
-    return jax.jit(ImageEncoder(pool="avg").init)(init_key(0), jnp.zeros((1, 32, 32, 3)))["params"]
+    return compiled_init(ImageEncoder(pool="avg"))(init_key(0), jnp.zeros((1, 32, 32, 3)))["params"]
 
 
 @pytest.fixture(scope="module")
@@ -242,7 +248,7 @@ def unet_parameter_count_by_hand(dims, action_dim, cond_dim, embed_dim, kernel=5
 def unet():
     module = ConditionalUnet1D(down_dims=SMALL_DIMS, step_embed_dim=EMBED_DIM)
     sample = jnp.zeros((2, 8, ACTION_DIM))
-    params = jax.jit(module.init)(init_key(10), sample, jnp.zeros((2,), jnp.int32), jnp.zeros((2, COND_DIM)))
+    params = compiled_init(module)(init_key(10), sample, jnp.zeros((2,), jnp.int32), jnp.zeros((2, COND_DIM)))
     return module, params, jax.jit(module.apply)
 
 
@@ -430,8 +436,8 @@ def test_split_film_rows_start_like_one_dense_over_the_concatenation():
     """Each row of DP's FiLM Dense over concat(step, c) has variance 1 / (E + G) at init."""
     module = ConditionalUnet1D(down_dims=(64, 128, 256), step_embed_dim=64)
     g = 1000
-    params = jax.jit(module.init)(jax.random.key(3), jnp.zeros((1, 8, ACTION_DIM)), jnp.zeros((1,), jnp.int32),
-                                  jnp.zeros((1, g)))["params"]
+    params = compiled_init(module)(init_key(3), jnp.zeros((1, 8, ACTION_DIM)), jnp.zeros((1,), jnp.int32),
+                                   jnp.zeros((1, g)))["params"]
     step_rows = np.concatenate([np.ravel(p["film"]["kernel"]) for name, p in params.items() if "_res" in name])
     condition_rows = np.ravel(params["condition_film"]["kernel"])
     for rows in (step_rows, condition_rows):

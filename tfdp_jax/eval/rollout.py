@@ -217,12 +217,14 @@ class CompiledEvaluation:
     Attributes:
       compiled: the ahead-of-time compiled rollout (``jax.stages.Compiled``).
       num_seeds: N, the batch it was compiled for.
-      compile_seconds: wall-clock seconds of lowering and compiling.
+      compile_seconds: wall-clock seconds of tracing, lowering and compiling.
+      jaxpr: the traced rollout (``jax.extend.core.ClosedJaxpr``), to inspect what it runs.
     """
 
     compiled: Any = struct.field(pytree_node=False)
     num_seeds: int = struct.field(pytree_node=False)
     compile_seconds: float = struct.field(pytree_node=False)
+    jaxpr: Any = struct.field(pytree_node=False, default=None)
 
     def __call__(self, runner, seeds: Sequence[int], sampler_rng_seed: int = 0,
                  reset_keys=None) -> Rollouts:
@@ -247,7 +249,8 @@ class CompiledEvaluation:
                                 run_seconds=time.perf_counter() - began)
 
 
-def compile_evaluation(env, runner, num_seeds: int, **options) -> CompiledEvaluation:
+def compile_evaluation(env, runner, num_seeds: int, *, compiler_options: dict | None = None,
+                       **options) -> CompiledEvaluation:
     """Lowers and compiles the rollout of ``num_seeds`` seeds for ``runner``'s shapes.
 
     The program is lowered from the shapes and dtypes of the runner's arrays alone, not from
@@ -255,6 +258,8 @@ def compile_evaluation(env, runner, num_seeds: int, **options) -> CompiledEvalua
     them) and the same parameters restored from a checkpoint then give one XLA program, which
     the persistent compilation cache serves to both.
 
+    ``compiler_options``: XLA's, for a program that steps an env (default
+    ``compiling.compiler_options()``; ``{}`` for XLA's defaults).
     ``options``: runner_axes, record_frames, over_seeds, on_steps, report_every (``make_rollout``).
     """
     if num_seeds < 1:
@@ -264,12 +269,13 @@ def compile_evaluation(env, runner, num_seeds: int, **options) -> CompiledEvalua
     runner_shapes = jax.tree.map(
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, weak_type=getattr(x, "weak_type", False)), runner)
     with compiling.looped_substeps():
-        lowered = jax.jit(rollout).lower(
+        traced = jax.jit(rollout).trace(
             runner_shapes, jax.ShapeDtypeStruct((num_seeds,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32),
             jax.ShapeDtypeStruct((num_seeds, 2), jnp.uint32))
-    compiled = lowered.compile(compiling.compiler_options())
+        lowered = traced.lower()
+    compiled = lowered.compile(compiling.compiler_options() if compiler_options is None else compiler_options)
     return CompiledEvaluation(compiled=compiled, num_seeds=num_seeds,
-                              compile_seconds=time.perf_counter() - began)
+                              compile_seconds=time.perf_counter() - began, jaxpr=traced.jaxpr)
 
 
 def evaluate(env, runner, seeds: Sequence[int], *, sampler_rng_seed: int = 0,
