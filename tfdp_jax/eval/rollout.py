@@ -10,15 +10,19 @@ never on which other seeds share the batch. Control step t = 0 .. T - 1 (T = env
     a_t, r_{t+1} = runner.step(r_t, o_t, key_t) trace + field update; re-plans every n steps
     x_{t+1} = x_t if done(x_t) else env.step(x_t, a_t)
 
-as a ``lax.scan`` over control steps of one episode, ``vmap``ped over seeds on an accelerator.
+as one ``lax.scan`` over control steps of the step ``vmap``ped over seeds on an accelerator.
 On the CPU the episodes run one after the other as ONE ``lax.scan`` of N x T control steps
 (``over_seeds='scan'``; step k is control step k mod T of episode k // T, which resets at its
 first step), still one compiled program. Both alternatives are far slower there: MJX under
 ``vmap``, and a ``lax.map`` over seeds of the per-episode scan (XLA:CPU runs the physics several
 times slower in the nested loop; the timings are in ``benchmarks/RESULTS.md``). ``over_seeds`` overrides the choice. Under ``vmap`` the
-runner's step counter starts at 0 in every episode and advances by one per step, so ``vmap``
-leaves it unbatched and the runner's re-planning ``lax.cond`` stays a branch that all seeds take
-together every n_action_steps, not a select that would run the policy at every step. A finished
+runner's state is batched along the runner's ``seed_axes`` (``tfdp_jax.policy.SEED_AXES``: its step
+counter, which starts at 0 in every episode and advances by one per step, shared by all seeds), so
+the runner's re-planning ``lax.cond`` stays a branch that all seeds take together every
+n_action_steps, not a select that would run the policy at every step; a runner without
+``seed_axes`` has all of its state batched. (A ``vmap`` of the per-episode scan finds the
+same batching by a fixpoint that batches the whole step several times, which makes tracing
+several times slower: ``benchmarks/RESULTS.md``, "The test suite".) A finished
 episode (success or failure, both latched by the env) is frozen, so its outcome, events and step
 count are those at the moment it ended. The whole evaluation is one XLA program, compiled ahead of
 time (``compile_evaluation``, on the CPU with the env's substeps looped as
@@ -27,14 +31,14 @@ time (``compile_evaluation``, on the CPU with the env's substeps looped as
 ``report_every`` control steps).
 
 The runner is anything with ``init(camera, max_trace_len) -> state`` and
-``step(state, obs, rng) -> (action, state)``, e.g. ``tfdp_jax.policy.Runner``. It is shared by all
+``step(state, obs, rng) -> (action, state)`` (and, optionally, ``seed_axes``: its state's ``vmap``
+axes over seeds), e.g. ``tfdp_jax.policy.Runner``. It is shared by all
 seeds (``runner_axes=None``) or, for per-episode controllers such as a scripted expert, batched
 along axis 0 like the seeds (``runner_axes=0``).
 """
 
 from __future__ import annotations
 
-import functools
 import time
 from typing import Any, Callable, Sequence
 
@@ -115,6 +119,7 @@ def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = F
     Args:
       env: a ``tfdp_jax.sim.Env``.
       runner_axes: None if one runner serves all seeds, 0 if the runner is batched per seed.
+        Under 'vmap' the runner's state is batched along ``runner.seed_axes`` if it has them.
       record_frames: also return the first seed's global view at every step.
       over_seeds: 'vmap' (episodes in lockstep) or 'scan' (one after the other in one scan of
         N x T steps); default ``default_over_seeds()``.
@@ -153,16 +158,23 @@ def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = F
     def outcome(state):
         return {name: getattr(state, name) for name in OUTCOME_FIELDS}
 
-    def episode(runner, reset_key, sampler_key, lanes=1):
-        state, runner_state, camera = start(runner, reset_key)
+    def episodes_in_lockstep(runner, reset_keys, sampler_keys):
+        """The N episodes side by side: one scan over control steps of the step vmapped over
+        seeds, the runner's state along its ``seed_axes`` (all along axis 0 if it has none)."""
+        count = reset_keys.shape[0]
+        runner_state_axes = getattr(runner, "seed_axes", 0)
+        state, runner_state, camera = jax.vmap(
+            start, in_axes=(runner_axes, 0), out_axes=(0, runner_state_axes, 0))(runner, reset_keys)
+        step = jax.vmap(control, in_axes=(runner_axes, 0, 0, runner_state_axes, None),
+                        out_axes=(0, runner_state_axes, 0))
 
         def body(carry, t):
-            state, runner_state, record = control(runner, sampler_key, *carry, t)
-            report(t, lanes)
+            state, runner_state, record = step(runner, sampler_keys, *carry, t)
+            report(t, count)
             return (state, runner_state), record
 
-        (state, _), (tcp, actions, frames) = jax.lax.scan(
-            body, (state, runner_state), jnp.arange(num_steps))
+        (state, _), records = jax.lax.scan(body, (state, runner_state), jnp.arange(num_steps))
+        tcp, actions, frames = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), records)  # [N, T, ...]
         return outcome(state), camera, tcp, actions, frames
 
     def episodes_in_one_scan(runner, reset_keys, sampler_keys):
@@ -195,8 +207,7 @@ def make_rollout(env, *, runner_axes: int | None = None, record_frames: bool = F
     def rollout(runner, seeds, sampler_rng_seed, reset_keys):
         _, sampler_keys = episode_keys(seeds, sampler_rng_seed)
         if over_seeds == "vmap":
-            outputs = jax.vmap(functools.partial(episode, lanes=seeds.shape[0]),
-                               in_axes=(runner_axes, 0, 0))(runner, reset_keys, sampler_keys)
+            outputs = episodes_in_lockstep(runner, reset_keys, sampler_keys)
         else:
             outputs = episodes_in_one_scan(runner, reset_keys, sampler_keys)
         outcomes, cameras, tcp, actions, frames = outputs

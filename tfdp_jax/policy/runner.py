@@ -77,6 +77,11 @@ class Runner:
     policy: Policy
     params: Any
 
+    @property
+    def seed_axes(self) -> RunnerState:
+        """``SEED_AXES``: how the lockstep evaluator (``tfdp_jax.eval``) vmaps this runner's state."""
+        return SEED_AXES
+
     def init(self, camera: Camera, max_trace_len: int) -> RunnerState:
         """The state before the first step; ``max_trace_len`` (static) bounds the trace buffer."""
         cfg = self.policy.config
