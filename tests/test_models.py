@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from tfdp_jax.jitting import UNOPTIMISED
 from tfdp_jax.models import (
     MLP,
     ConditionalResidualBlock1D,
@@ -31,9 +32,9 @@ def init_key(seed: int) -> jax.Array:
 
 
 def compiled_init(module):
-    """``module.init`` compiled at XLA's lowest optimisation level: it runs once, so its compiling is
-    what costs (as ``tfdp_jax.policy.initial_params``)."""
-    return jax.jit(module.init, compiler_options={"xla_backend_optimization_level": 0})
+    """``module.init`` compiled unoptimised: it runs once, so its compiling is what costs (as
+    ``tfdp_jax.policy.initial_params``)."""
+    return jax.jit(module.init, compiler_options=UNOPTIMISED)
 
 
 def count(params) -> int:

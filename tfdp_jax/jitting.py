@@ -15,6 +15,10 @@ from typing import Callable
 
 import jax
 
+UNOPTIMISED = {"xla_backend_optimization_level": 0}
+"""XLA options for a program that runs once: LLVM -O0 compiles in about half the time and runs
+slower (``benchmarks/RESULTS.md``, "The test suite")."""
+
 
 def top_level_jit(fun: Callable, *, compiler_options: dict | Callable[[], dict | None] | None = None,
                   context: Callable[[], contextlib.AbstractContextManager] = contextlib.nullcontext,

@@ -16,7 +16,7 @@ from flax import struct
 
 from tfdp_jax.diffusion import make_sampler
 from tfdp_jax.data import center_crop
-from tfdp_jax.jitting import top_level_jit
+from tfdp_jax.jitting import UNOPTIMISED, top_level_jit
 from tfdp_jax.models import cast_weights
 from tfdp_jax.policy.config import PolicyConfig
 from tfdp_jax.policy.network import PolicyNetwork
@@ -39,8 +39,7 @@ def _initial_params(config: PolicyConfig, action_dim: int, rng: jax.Array):
 # about 1700 fusions for the smoke networks) costs far more than its run: the backend compiles it
 # unoptimised (LLVM -O0), in half the time (benchmarks/RESULTS.md, "The test suite"). Inside
 # another program's trace (``jax.eval_shape`` of a train state) it traces inline.
-initial_params = top_level_jit(_initial_params, static_argnums=(0, 1),
-                               compiler_options={"xla_backend_optimization_level": 0})
+initial_params = top_level_jit(_initial_params, static_argnums=(0, 1), compiler_options=UNOPTIMISED)
 
 
 @struct.dataclass
