@@ -2,7 +2,8 @@
 
 Reference: ``Runner.step`` (tested against the offline loader in ``test_policy``) fed by hand with
 what the import would have made of the robot's frames: NumPy block means for the integer
-downsampling, K rescaled by hand with pixel centres at integers, the grip mapped by hand.
+downsampling (and the importer's own ``resize_image`` for a factor of 1.5), K rescaled by hand
+with pixel centres at integers, the grip mapped by hand.
 """
 
 import json
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 
 from tfdp_jax.data import EpisodeFormatError
+from tfdp_jax.data.importers import resize_image
 from tfdp_jax.deploy import RobotPolicy
 from tfdp_jax.policy import SMOKE, Normalizer, Policy, Runner
 from tfdp_jax.trace import Camera
@@ -20,7 +22,7 @@ from tfdp_jax.training import (TrainConfig, checkpoint_manager, create_train_sta
                                write_run_files)
 
 SIZE = SMOKE.image_size  # 32: the policy's images
-GLOBAL, SIDE = 2 * SIZE, 3 * SIZE  # the robot's frames: 2x and 3x larger; the wrist's as large
+GLOBAL, SIDE, WRIST = 2 * SIZE, 3 * SIZE, 3 * SIZE // 2  # the robot's frames, square
 # A camera 1 m above (0.5, 0, 0) looking straight down, image x along -y, image y along -x.
 T_CW = np.array([[0.0, -1.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.5], [0.0, 0.0, -1.0, 1.0], [0.0, 0.0, 0.0, 1.0]])
 K_GLOBAL = np.array([[60.0, 0.0, 31.5], [0.0, 60.0, 31.5], [0.0, 0.0, 1.0]])  # at 64 x 64
@@ -47,7 +49,7 @@ def run(tmp_path_factory):
     calibration.write_text(json.dumps({"K": K_GLOBAL.tolist(), "T_cw": T_CW.tolist(),
                                        "image_size": [GLOBAL, GLOBAL]}))
     robot = RobotPolicy.load(str(root / "run"), str(calibration), grip_range=GRIP, max_steps=MAX_STEPS,
-                             seed=SEED)
+                             seed=SEED, frame_sizes={"side": (SIDE, SIDE), "wrist": (WRIST, WRIST)})
     return robot, policy, state.ema_params, root
 
 
@@ -61,7 +63,7 @@ def _robot_frames(t: int) -> tuple[dict, np.ndarray]:
     rng = np.random.default_rng(t)
     frames = {"global": rng.integers(0, 256, (GLOBAL, GLOBAL, 3), np.uint8),
               "side": rng.integers(0, 256, (SIDE, SIDE, 3), np.uint8),
-              "wrist": rng.integers(0, 256, (SIZE, SIZE, 3), np.uint8)}
+              "wrist": rng.integers(0, 256, (WRIST, WRIST, 3), np.uint8)}
     return frames, np.array([0.45 + 0.02 * t, -0.05 + 0.01 * t, 0.25], np.float32)
 
 
@@ -82,7 +84,7 @@ def test_the_robot_policy_acts_as_the_runner_on_the_imported_view_of_its_frames(
         for t in range(steps):
             frames, ee_pos = _robot_frames(t)
             obs = {"global": _block_mean(frames["global"], 2), "side": _block_mean(frames["side"], 3),
-                   "wrist": frames["wrist"], "ee_pos": ee_pos}
+                   "wrist": resize_image(frames["wrist"], SIZE, SIZE), "ee_pos": ee_pos}
             key = jax.random.fold_in(jax.random.fold_in(root_key, episode), t)
             expected, state = step(runner, state, obs, key)
             expected = np.array(expected)
@@ -107,9 +109,11 @@ def test_bad_frames_and_positions_are_named(run):
     robot.reset()
     with pytest.raises(ValueError, match="'wrist' is missing"):
         robot.act({"global": frames["global"], "side": frames["side"]}, ee_pos)
-    with pytest.raises(ValueError, match=r"'global' must be 64 x 64 pixels \(the calibration's image_size\), got 32 x 64"):
+    with pytest.raises(ValueError, match=r"'global' must be uint8\[64, 64, 3\] \(RGB, 64 x 64 pixels "
+                                         r"\(the calibration's image_size\)\), got uint8\[64, 32, 3\]"):
         robot.act({**frames, "global": frames["global"][:, :SIZE]}, ee_pos)
-    with pytest.raises(ValueError, match=r"'side' must be uint8\[height, width, 3\] \(RGB\), got float32\[96, 96, 3\]"):
+    with pytest.raises(ValueError, match=r"'side' must be uint8\[96, 96, 3\] \(RGB, 96 x 96 pixels\), "
+                                         r"got float32\[96, 96, 3\]"):
         robot.act({**frames, "side": frames["side"].astype(np.float32)}, ee_pos)
     with pytest.raises(ValueError, match="ee_pos must be 3 finite numbers"):
         robot.act(frames, np.array([0.5, np.nan, 0.2]))
@@ -128,3 +132,7 @@ def test_a_bad_calibration_or_run_folder_is_named_before_anything_compiles(run, 
         RobotPolicy.load(str(tmp_path), str(root / "camera.json"))
     with pytest.raises(ValueError, match="grip range"):
         RobotPolicy.load(str(root / "run"), str(root / "camera.json"), grip_range=(1.0, 1.0))
+    with pytest.raises(ValueError, match="'top' is not one of 'side', 'wrist'"):
+        RobotPolicy.load(str(root / "run"), str(root / "camera.json"), frame_sizes={"top": (64, 64)})
+    with pytest.raises(ValueError, match=r"frame_sizes\['wrist'\] must be \(width, height\)"):
+        RobotPolicy.load(str(root / "run"), str(root / "camera.json"), frame_sizes={"wrist": (64,)})

@@ -11,13 +11,14 @@ computed by hand below, not by the importer's functions.
 import json
 import os
 
+import jax
 import numpy as np
 import pytest
 
 from experiments import import_data, train
 from tfdp_jax.data import read_episode, read_meta
 from tfdp_jax.data.importers import (Columns, parse_columns, read_calibration, rescale_intrinsics,
-                                     resize_image, rodrigues)
+                                     resize_image, resize_image_jax, rodrigues)
 
 LENGTHS = (7, 5)
 SIZE = 32
@@ -331,6 +332,10 @@ def test_area_resize_averages_each_footprint():
     expected = fine.reshape(3, 5, 4, 5, 3).mean(axis=(1, 3))
     np.testing.assert_array_equal(resize_image(image, 3, 4), np.rint(expected).astype(np.uint8))
     np.testing.assert_array_equal(resize_image(image, 5, 10), image)
+    # the compiled twin, in float32: each mean is k / 25 for an integer k, never within 1/50 of a
+    # tie, far beyond float32's rounding, so the levels are the same
+    on_device = jax.jit(resize_image_jax, static_argnums=(1, 2))(image, 3, 4)
+    np.testing.assert_array_equal(np.asarray(on_device), np.rint(expected).astype(np.uint8))
 
 
 def test_column_specs():

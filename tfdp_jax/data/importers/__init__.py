@@ -12,7 +12,7 @@ from tfdp_jax.data.importers.convert import ACTION_LAYOUT, FieldMap, convert_epi
 from tfdp_jax.data.importers.keys import Columns, parse_columns
 from tfdp_jax.data.importers.lerobot import LeRobotDataset
 from tfdp_jax.data.importers.preview import trace_preview
-from tfdp_jax.data.importers.resize import resize_image
+from tfdp_jax.data.importers.resize import resize_image, resize_image_jax
 from tfdp_jax.data.importers.robomimic import read_robomimic
 from tfdp_jax.data.importers.source import ArrayEpisode, SourceFormatError
 from tfdp_jax.data.importers.zarr_buffer import read_zarr_buffer
@@ -20,6 +20,6 @@ from tfdp_jax.data.importers.zarr_buffer import read_zarr_buffer
 __all__ = [
     "ACTION_LAYOUT", "ArrayEpisode", "Calibration", "Columns", "FieldMap", "LeRobotDataset",
     "SourceFormatError", "convert_episode", "import_episodes", "parse_columns", "read_calibration",
-    "read_robomimic", "read_zarr_buffer", "rescale_intrinsics", "resize_image", "rodrigues",
-    "trace_preview",
+    "read_robomimic", "read_zarr_buffer", "rescale_intrinsics", "resize_image", "resize_image_jax",
+    "rodrigues", "trace_preview",
 ]

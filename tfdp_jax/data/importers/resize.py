@@ -6,12 +6,19 @@ scale s = old / new covers source coordinates [i s, (i + 1) s) (pixel edges at i
 centre sits at source pixel centre s (i + 1/2) - 1/2, the inverse of ``rescale_intrinsics``'s
 map. Shrinking by an integer factor averages whole blocks; enlarging repeats pixels, blending
 at boundaries. The two axes are separable: out = Wy · image · Wxᵀ per channel.
+
+``resize_image`` (NumPy, float64) resizes the training data; ``resize_image_jax`` is the same map
+inside a compiled program (the robot's control step, ``tfdp_jax.deploy``), in float32: a mean
+within float32 rounding (about 1e-5 of a level) of a half level may round the other way, so the
+two agree to one level; exactly for an integer factor that is odd (no block mean is a tie) or a
+power of two (every product and sum is exact).
 """
 
 from __future__ import annotations
 
 import functools
 
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -34,3 +41,14 @@ def resize_image(image: np.ndarray, height: int, width: int) -> np.ndarray:
     out = np.einsum("yi,ijc,xj->yxc", _weights(image.shape[0], height), image.astype(np.float64),
                     _weights(image.shape[1], width), optimize=True)
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def resize_image_jax(image, height: int, width: int):
+    """uint8[height, width, C]: ``resize_image`` as a jittable function of ``image``
+    (uint8[H, W, C]; the shapes static), its weights constants of the program."""
+    if image.shape[:2] == (height, width):
+        return image
+    wy = jnp.asarray(_weights(image.shape[0], height), jnp.float32)
+    wx = jnp.asarray(_weights(image.shape[1], width), jnp.float32)
+    out = jnp.einsum("yi,ijc,xj->yxc", wy, image.astype(jnp.float32), wx)
+    return jnp.clip(jnp.rint(out), 0, 255).astype(jnp.uint8)
