@@ -338,6 +338,34 @@ def test_ctrl_c_during_training_checkpoints_the_finished_steps(dataset, tmp_path
     assert checkpoint_manager(out, SHORT_RUN).latest_step() == 4
 
 
+@pytest.mark.parametrize("written", [False, True])
+def test_ctrl_c_during_a_checkpoint_save_keeps_that_step_once(dataset, tmp_path, monkeypatch, written):
+    """A Ctrl-C that lands inside step 3's save (before it wrote, or after it wrote and before it
+    returned): the run stops with step 3 saved, each step reported once, and resumes at step 4."""
+    real_save = loop.save_state
+
+    def interrupted_save(manager, state):
+        if int(state.step) == 3 and not interrupted_save.done:
+            interrupted_save.done = True
+            if written:
+                real_save(manager, state)
+            raise KeyboardInterrupt
+        real_save(manager, state)
+
+    interrupted_save.done = False
+    monkeypatch.setattr(loop, "save_state", interrupted_save)
+    out = str(tmp_path / "run")
+    records = []
+    with pytest.raises(KeyboardInterrupt):
+        train_loop(POLICY, dataset, out, SHORT_RUN, progress=records.append)
+    assert checkpoint_manager(out, SHORT_RUN).latest_step() == 3
+    assert [r["step"] for r in records] == [1, 2]  # step 3's report was cut with its save; none twice
+    monkeypatch.undo()
+    _, state, history = train_loop(POLICY, dataset, out, SHORT_RUN, resume=True)
+    np.testing.assert_array_equal(history["step"], [4, 5, 6])
+    assert int(state.step) == 6
+
+
 @pytest.fixture
 def sigint_disposition():
     """A function that sets SIGINT's handler for the test; the handler before is restored after.

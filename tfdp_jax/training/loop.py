@@ -178,9 +178,12 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     hyperparameters = replicate(Hyperparameters.of(config), devices)
     history = {"step": [], "loss": []}
     pending, started, last_report = [], time.perf_counter(), time.perf_counter()
+    finished = first_step  # the last step whose new state the loop holds
     snapshot_steps = set(snapshot_steps)
 
     def checkpoint(done: int) -> None:
+        if manager.latest_step() == done:  # saved already, by a save an interrupt then cut short
+            return
         state = _unreplicate(replicated)
         if not _all_finite(state.params):
             raise NonFiniteLossError(done, "a parameter is not finite", manager.latest_step())
@@ -192,6 +195,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     def log_block(done: int, save: bool) -> None:
         nonlocal pending, last_report
         block = jax.device_get(pending)
+        pending = []  # taken before anything an interrupt may cut (the save), so never logged twice
         losses = np.array([m["loss"][0] for m in block])
         for offset, loss in enumerate(losses):
             if not np.isfinite(loss):
@@ -210,7 +214,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
                   "ema_decay": float(last["ema_decay"][0]), "steps_per_s": rate,
                   "samples_per_s": rate * config.batch_size, "elapsed_s": now - started,
                   "checkpoint": done if save else None}
-        pending, last_report = [], time.perf_counter()
+        last_report = time.perf_counter()
         if progress is not None:
             progress(record)
 
@@ -220,6 +224,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
                 with interrupts.step():
                     replicated, metrics = train_step(replicated, data, normalizer, hyperparameters)
                     pending.append(metrics)
+                    finished = done
                 save = done % config.checkpoint_every == 0 or done == config.num_steps
                 snapshot = done in snapshot_steps and on_snapshot is not None
                 if save or done % config.log_every == 0 or done in snapshot_steps:
@@ -231,7 +236,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
                         checkpoint(done)
                     last_report += time.perf_counter() - paused
     except KeyboardInterrupt:  # save what is finished, then stop as asked
-        done = first_step + len(history["step"]) + len(pending)
+        done = finished
         # a second SIGINT inside a step leaves the donated state deleted: the last checkpoint stands
         intact = not any(leaf.is_deleted() for leaf in jax.tree.leaves(replicated))
         if not intact:
@@ -240,6 +245,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
                 f"a second interrupt stopped step {done + 1} before its state returned: "
                 + (f"the run stays at its last checkpoint (step {last})" if last is not None
                    else "no checkpoint was written yet, nothing is saved"))
+        manager.reload()  # a save the interrupt cut short may have written its step
         if pending:
             log_block(done, save=intact)
         elif intact and done > first_step and manager.latest_step() != done:
