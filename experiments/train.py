@@ -374,11 +374,12 @@ class SnapshotEvaluation:
     """A job's closed-loop evaluations during training (``run_training``'s ``evaluation``): one
     compiled program for all of a run's snapshots on the sim ``task``, as ``options`` say. Each
     snapshot's results go to ``<out>/curve/epoch_<E>/``, and a line per snapshot to
-    ``<out>/curve.json``; the final one to ``options.out`` (default: ``<out>``)'s ``results.json``."""
+    ``<out>/curve.json``; the final one to ``options.out`` (default: ``<out>``)'s ``results.json``.
+    A resumed run (``resume``) keeps the points of ``curve.json`` before its first snapshot."""
 
-    def __init__(self, task: str, options: EvalOptions):
-        self.task, self.options = task, options
-        self.evaluator, self.curve, self.final = None, [], None
+    def __init__(self, task: str, options: EvalOptions, resume: bool = False):
+        self.task, self.options, self.resume = task, options, resume
+        self.evaluator, self.curve, self.final = None, None, None
 
     def __call__(self, epochs: float, policy, state, out: str, final: bool) -> None:
         from experiments.evaluate import PolicyEvaluator, with_sampler
@@ -395,6 +396,8 @@ class SnapshotEvaluation:
                 scene=recorded_scene(out), show_bar=sys.stderr.isatty(),
                 progress=lambda message: print(message, file=sys.stderr, flush=True))
         step = int(state.step)
+        if self.curve is None:
+            self.curve = _points_before(os.path.join(out, "curve.json"), step) if self.resume else []
         folder = (options.out or out) if final else os.path.join(out, "curve", f"epoch_{epochs:g}")
         results = self.evaluator(state.ema_params, folder, checkpoint=out, checkpoint_step=step,
                                  epochs=epochs)
@@ -404,6 +407,20 @@ class SnapshotEvaluation:
         print(f"epoch {epochs:g} (step {step}): {summary_line(results)}", file=sys.stderr, flush=True)
         if final:
             self.final = results
+
+
+def _points_before(path: str, step: int) -> list[dict]:
+    """The learning curve's points in ``path`` (a run's ``curve.json``) before ``step``; none if
+    there is no such file, or it is not a curve (said on stderr)."""
+    if not os.path.exists(path):
+        return []
+    try:
+        with open(path) as f:
+            points = json.load(f)
+        return [p for p in points if p["step"] < step]
+    except (OSError, ValueError, TypeError, KeyError) as error:
+        print(f"{path}: not a learning curve ({error}); starting it afresh", file=sys.stderr)
+        return []
 
 
 def run(args: argparse.Namespace) -> tuple[int, dict | None]:
@@ -465,7 +482,7 @@ def _run_job(policy_config, config, out, *, task, data, data_root, episodes, ima
     try:
         if evaluation is not None and task is None:
             raise ValueError("an evaluation needs a sim task (--task)")
-        snapshots = SnapshotEvaluation(task, evaluation) if evaluation is not None else None
+        snapshots = SnapshotEvaluation(task, evaluation, resume) if evaluation is not None else None
         data_dir = data or job_dataset(task, data_root, policy_config, config, episodes, image_size,
                                        global_camera_tilt)
         _, state, history, out = run_training(

@@ -125,3 +125,25 @@ def test_a_tilt_out_of_range_is_refused_before_anything_runs(capsys):
     with pytest.raises(SystemExit):
         train.parse_args(["--task", "keyboard", "--preset", "smoke", "--global-camera-tilt", "80"])
     assert "argument --global-camera-tilt: must be in [0, 75] degrees, got 80" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("resume", [False, True])
+def test_a_resumed_learning_curve_keeps_the_points_before_it(tmp_path, resume, capsys):
+    """curve.json of a run cut off after its 50- and 100-epoch points (and a stale 150 one):
+    resumed, the new 150-epoch point replaces the stale one and joins the two; a fresh run
+    starts the curve afresh."""
+    import json
+    import types
+
+    old = [{"epochs": e, "step": 10 * e, "success_rate": e / 300} for e in (50, 100, 150)]
+    (tmp_path / "curve.json").write_text(json.dumps(old))
+    options = train.EvalOptions(seeds=(0,), sampler=None, sample_steps=None, max_steps=None)
+    snapshots = train.SnapshotEvaluation("keyboard", options, resume=resume)
+    snapshots.evaluator = lambda params, folder, **_: {
+        "task": "keyboard", "variant": "tfdp", "sampler": "ddim", "sampler_steps": 10,
+        "success": [True], "success_rate": 0.9, "failures": {},
+        "files": {"results": f"{folder}/results.json"}}
+    snapshots(150.0, None, types.SimpleNamespace(step=1500, ema_params=None), str(tmp_path), final=False)
+    curve = json.loads((tmp_path / "curve.json").read_text())
+    assert [p["step"] for p in curve] == ([500, 1000, 1500] if resume else [1500])
+    assert curve[-1]["success_rate"] == 0.9 and curve[:-1] == (old[:2] if resume else [])
