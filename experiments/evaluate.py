@@ -1,10 +1,12 @@
 """Evaluate a trained policy closed loop: ``python -m experiments.evaluate --checkpoint DIR``.
 
-All seeds run in ONE compiled call (``tfdp_jax.eval.evaluate``: a ``lax.scan`` over control steps,
-vmapped over seeds). Prints the compile time and the run time apart, and one summary line; writes
-into ``--out``: ``results.json`` (``tfdp_jax.eval.summary`` plus the checkpoint it came from),
-``paths.npz`` (every episode's TCP path, ``write_paths``), ``trajectories.png`` (TCP paths coloured by outcome) and, with ``--video``, ``rollout_seed<S>.gif``
-of the first seed with its trace views.
+All seeds run in ONE compiled call (``tfdp_jax.eval.compile_evaluation``: on a GPU a ``lax.scan``
+over control steps of the step vmapped over seeds, on the CPU one scan of the seeds' episodes back
+to back). Prints the compile time and the run time apart, and one summary line; writes into
+``--out``: ``results.json`` (``tfdp_jax.eval.summary`` plus the checkpoint it came from),
+``paths.npz`` (every episode's TCP path, ``write_paths``), then ``trajectories.png`` (TCP paths
+coloured by outcome) and, with ``--video``, ``rollout_seed<S>.gif`` of the first seed with its
+trace views.
 
 ``PolicyEvaluator`` (compiled once, evaluates any parameters of one policy configuration) and
 ``run_evaluation`` (a run folder's latest checkpoint) are the reusable parts; ``experiments.train
@@ -193,8 +195,7 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
       checkpoint_dir: a training run's folder (``tfdp_jax.training.checkpoint``).
       seeds: the evaluation episodes.
       sampler, steps: override the trained sampler / its number of sampling steps.
-      out_dir: where the files go (default:
-        ``<checkpoint_dir>/eval_<sampler>[_<steps>][_act<n_action_steps>]``).
+      out_dir: where the files go (default: ``default_out_dir``: one folder per setting).
       video: also write a GIF of the first seed with its trace views.
       progress: called with a short message before and after each phase.
       task: the sim task (a name of ``tfdp_jax.sim.TASKS``; default: the one the run recorded
@@ -229,9 +230,8 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
     report(f"loading {checkpoint_dir}")
     policy, params, checkpoint_step = load_trained_policy(checkpoint_dir, report=report)
     policy = with_action_steps(with_sampler(policy, sampler, steps), n_action_steps)
-    out_dir = out_dir or os.path.join(
-        checkpoint_dir, f"eval_{policy.config.sampler}" + (f"_{steps}" if steps else "")
-        + (f"_act{n_action_steps}" if n_action_steps else ""))
+    out_dir = out_dir or default_out_dir(checkpoint_dir, policy.config.sampler, steps, n_action_steps,
+                                         max_steps, disturbance, demos, sampler_rng_seed)
     with run_lock(out_dir):
         evaluator = PolicyEvaluator(policy, seeds, task=task, max_steps=max_steps,
                                     sampler_rng_seed=sampler_rng_seed, video=video, progress=report,
@@ -240,6 +240,19 @@ def run_evaluation(checkpoint_dir: str, seeds: Sequence[int], sampler: str | Non
         provenance = {"demos": demos} if demos else {}
         return evaluator(params, out_dir, checkpoint=checkpoint_dir,
                          checkpoint_step=checkpoint_step, **provenance)
+
+
+def default_out_dir(checkpoint_dir: str, sampler: str, steps: int | None = None,
+                    n_action_steps: int | None = None, max_steps: int | None = None,
+                    disturbance: int = 0, demos: str | None = None, sampler_rng_seed: int = 0) -> str:
+    """``<checkpoint_dir>/eval_<sampler>[_<steps>][_act<n>][_max<N>][_dist<L>][_demos][_seed<S>]``:
+    each setting that changes the episodes gets its own folder (a rerun with other ``--eval-seeds``
+    replaces the folder's results)."""
+    name = f"eval_{sampler}" + "".join(suffix for suffix, given in (
+        (f"_{steps}", steps), (f"_act{n_action_steps}", n_action_steps), (f"_max{max_steps}", max_steps),
+        (f"_dist{disturbance}", disturbance), ("_demos", demos), (f"_seed{sampler_rng_seed}", sampler_rng_seed))
+        if given)
+    return os.path.join(checkpoint_dir, name)
 
 
 def summary_line(results: dict) -> str:
@@ -265,7 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="default: the run's own (training_data.json), else keyboard")
     parser.add_argument("--max-steps", type=int, default=None, help="episode length (default: the task's)")
     parser.add_argument("--video", action="store_true", help="write a GIF of the first seed")
-    parser.add_argument("--out", default=None, help="output folder (default: CHECKPOINT/eval_<sampler>)")
+    parser.add_argument("--out", default=None,
+                        help="output folder (default: CHECKPOINT/eval_<sampler>[_<sample steps>]"
+                             "[_act<n>][_max<N>][_dist<L>][_demos][_seed<S>], one per setting)")
     parser.add_argument("--sampler-seed", type=int, default=0)
     parser.add_argument("--demos", default=None,
                         help="start from the scenes of these simulated demonstrations "
@@ -311,7 +326,7 @@ def main(argv=None) -> int:
                               demos=args.demos, disturbance=args.disturbance,
                               n_action_steps=args.n_action_steps)
 
-    code, results = exit_code(evaluation, "the evaluation stopped before its results; nothing was written")
+    code, results = exit_code(evaluation, "the evaluation stopped; its results (results.json, paths.npz) are written once every episode has run, before any figure")
     if code == 0:
         print(f"compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s "
               f"({len(results['seeds'])} seeds x {results['max_steps']} steps)")

@@ -271,6 +271,17 @@ def test_seed_parsing_and_sampler_override(runner):
         with_sampler(runner.policy, "flow", None)
 
 
+def test_each_evaluation_setting_gets_its_own_default_folder():
+    from experiments.evaluate import default_out_dir
+
+    assert default_out_dir("run", "ddim") == os.path.join("run", "eval_ddim")
+    assert default_out_dir("run", "ddpm", 100, 8, 270, 1, "data/demos", 3) == os.path.join(
+        "run", "eval_ddpm_100_act8_max270_dist1_demos_seed3")
+    settings = [{"steps": 5}, {"n_action_steps": 2}, {"max_steps": 90}, {"disturbance": 2},
+                {"demos": "data/demos"}, {"sampler_rng_seed": 1}]
+    assert len({default_out_dir("run", "ddim", **setting) for setting in [{}, *settings]}) == 7
+
+
 def test_the_action_steps_override_keeps_the_network_and_rejects_a_longer_horizon(runner):
     config = runner.policy.config
     executed = config.prediction_horizon - config.obs_steps + 1  # the most one chunk holds

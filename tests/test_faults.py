@@ -524,7 +524,7 @@ def test_ctrl_c_during_an_evaluation_exits_130_and_writes_nothing(finished_run, 
     monkeypatch.setattr(tfdp_jax.eval, "compile_evaluation", interrupted)
     out = tmp_path / "eval"
     assert evaluate.main(["--checkpoint", finished_run, "--eval-seeds", "2", "--out", str(out)]) == 130
-    assert "interrupted: the evaluation stopped before its results; nothing was written" in capsys.readouterr().err
+    assert "interrupted: the evaluation stopped; its results (results.json, paths.npz) are written once every episode has run, before any figure" in capsys.readouterr().err
     assert not (out / "results.json").exists()
     with run_lock(str(out)):  # the evaluation let go of its folder
         pass
