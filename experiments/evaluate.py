@@ -54,7 +54,9 @@ def with_sampler(policy, sampler: str | None, steps: int | None):
 
 def with_action_steps(policy, n_action_steps: int | None):
     """The policy executing ``n_action_steps`` actions of each predicted chunk (``None``: as
-    trained): at most ``prediction_horizon - obs_steps + 1``, which the trained network predicts."""
+    trained): at most ``prediction_horizon - obs_steps + 1``, which the trained network predicts.
+    The network keeps its trained ``prediction_horizon`` (which ``PolicyConfig`` would otherwise
+    shorten with fewer actions: 12 -> 8 for dp_histact's 8 observations executing 1)."""
     if n_action_steps is None:
         return policy
     config = policy.config
@@ -63,7 +65,8 @@ def with_action_steps(policy, n_action_steps: int | None):
         raise ValueError(f"n_action_steps must be an int in 1-{most} (the network predicts "
                          f"{config.prediction_horizon} steps from {config.obs_steps} observations), "
                          f"got {n_action_steps!r}")
-    return policy.replace(config=dataclasses.replace(config, n_action_steps=n_action_steps))
+    return policy.replace(config=dataclasses.replace(config, n_action_steps=n_action_steps,
+                                                     horizon=config.prediction_horizon))
 
 
 class PolicyEvaluator:

@@ -6,6 +6,7 @@ and a NumPy pinhole projection for the video's trace panel.
 """
 
 import copy
+import dataclasses
 import errno
 import json
 import os
@@ -21,7 +22,7 @@ from experiments.cli import parse_seeds
 from experiments.evaluate import summary_line, with_action_steps, with_sampler
 from tfdp_jax.eval import (Rollouts, compile_evaluation, episode_keys, failure_of,
                            plot_trajectories, summary, trace_view_frames, write_video)
-from tfdp_jax.policy import SMOKE, Normalizer, Policy, Runner
+from tfdp_jax.policy import PAPER, SMOKE, Normalizer, Policy, Runner
 from tfdp_jax.sim import MAX_EVENTS, make_env
 from tfdp_jax.sim import expert as expert_lib
 from tfdp_jax.trace import Camera
@@ -297,6 +298,10 @@ def test_the_action_steps_override_keeps_the_network_and_rejects_a_longer_horizo
     assert actions.shape == (executed, 4) and np.isfinite(actions).all()
     np.testing.assert_allclose(first, actions[:1], rtol=1e-6)
     assert with_action_steps(runner.policy, None) is runner.policy
+    # dp_histact's 8 observations and 4 actions predict 12 steps; executing 1 keeps the 12
+    histact = runner.policy.replace(config=dataclasses.replace(PAPER, variant="dp_histact"))
+    assert histact.config.prediction_horizon == 12
+    assert with_action_steps(histact, 1).config.prediction_horizon == 12
     for bad in (0, executed + 1):
         with pytest.raises(ValueError, match=f"1-{executed} .*predicts {config.prediction_horizon}"):
             with_action_steps(runner.policy, bad)
