@@ -252,9 +252,11 @@ def test_video_frames_paint_the_projected_tcp_path(tmp_path):
     assert trace[0].max() == 0 and np.all(overlay[0] == 90)  # far from the path: untouched
     assert focused[0].max() < 10  # and dark in the trace-focused view
     import imageio.v2 as imageio
+    import imageio.v3 as iio
 
     write_video(rollouts, str(tmp_path / "rollout.gif"), SMOKE.rendering, min_height=48)
     assert len(imageio.mimread(str(tmp_path / "rollout.gif"))) == 4
+    assert iio.immeta(str(tmp_path / "rollout.gif"))["duration"] == 100  # ms: 10 frames/s
     path = plot_trajectories(rollouts, str(tmp_path / "paths.png"))
     assert (tmp_path / "paths.png").stat().st_size > 1000 and path.endswith("paths.png")
 

@@ -84,7 +84,7 @@ def write_video(rollouts: Rollouts, path: str, rendering, *, fps: float = 10.0,
     frames = trace_view_frames(rollouts, rendering, scale=max(1, -(-min_height // height)))
     with atomic_path(path) as tmp:
         if path.endswith(".gif"):
-            imageio.mimsave(tmp, list(frames), duration=1.0 / fps, loop=0)
+            imageio.mimsave(tmp, list(frames), duration=1000.0 / fps, loop=0)  # pillow's unit: ms
         else:
             imageio.mimsave(tmp, list(frames), fps=fps)
     return path
