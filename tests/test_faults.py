@@ -338,6 +338,25 @@ def test_ctrl_c_during_training_checkpoints_the_finished_steps(dataset, tmp_path
     assert checkpoint_manager(out, SHORT_RUN).latest_step() == 4
 
 
+def test_an_interrupted_recollection_leaves_no_description_of_the_earlier_one(tmp_path, monkeypatch):
+    """Collecting into a folder of an earlier collection: its meta.json goes before the first new
+    episode, so that an interrupt leaves a folder that reads as incomplete (and is collected
+    again) rather than the earlier description beside a mix of old and new episodes."""
+    import tfdp_jax.data.collect as collect
+
+    folder = tmp_path / "keyboard_16px_seed0"
+    folder.mkdir()
+    (folder / "meta.json").write_text(json.dumps({"task": "keyboard", "succeeded": 2}))
+
+    def interrupted(*_, **__):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(collect, "expert_episodes", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        collect.collect_demos("keyboard", 2, str(folder), image_size=16, batch_size=1)
+    assert not (folder / "meta.json").exists()
+
+
 @pytest.mark.parametrize("written", [False, True])
 def test_ctrl_c_during_a_checkpoint_save_keeps_that_step_once(dataset, tmp_path, monkeypatch, written):
     """A Ctrl-C that lands inside step 3's save (before it wrote, or after it wrote and before it

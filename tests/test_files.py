@@ -87,3 +87,27 @@ def test_a_disk_that_fills_up_while_a_figure_is_written_leaves_the_old_file(tmp_
     plt.close(figure)
     assert (tmp_path / "trajectories.png").read_bytes() == before
     assert os.listdir(tmp_path) == ["trajectories.png"]
+
+
+def test_the_new_contents_reach_the_disk_before_the_rename_and_the_rename_after(tmp_path, monkeypatch):
+    """What a power loss may not undo: the temporary file is flushed (fsync) while it holds the
+    whole new contents, then renamed, then the folder holding the new name is flushed."""
+    path = str(tmp_path / "results.json")
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd):
+        target = os.readlink(f"/proc/self/fd/{fd}")
+        contents = open(target).read() if os.path.isfile(target) else None
+        events.append(("fsync", target, contents))
+        real_fsync(fd)
+
+    def replace(src, dst):
+        events.append(("replace", src, dst))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    write_text(path, "new")
+    tmp = str(tmp_path / "results.tmp.json")
+    assert events == [("fsync", tmp, "new"), ("replace", tmp, path), ("fsync", str(tmp_path), None)]

@@ -1,8 +1,8 @@
 """Atomic file writes: a reader (or a crash) never sees half a file.
 
-Each writer fills a temporary file beside the target and then renames it over the target with
-``os.replace``, which is atomic on POSIX file systems: the target holds either its old contents
-or the new ones. A write that fails (a full disk, a value JSON cannot hold, an image encoder that
+Each writer fills a temporary file beside the target, flushes it to the disk (``fsync``) and then
+renames it over the target with ``os.replace``, which is atomic on POSIX file systems, and flushes
+the folder: the target holds either its old contents or the new ones, after a power loss too. A write that fails (a full disk, a value JSON cannot hold, an image encoder that
 stops mid-file) removes the temporary file, leaves the target untouched and raises. The temporary
 file keeps the target's extension (``plot.tmp.png`` for ``plot.png``), so that writers which choose
 the format from the name (matplotlib, imageio) write the target's format; it is not a name that
@@ -25,11 +25,22 @@ def atomic_path(path: str):
     tmp = f"{root}.tmp{extension}"
     try:
         yield tmp
+        _fsync(tmp)
         os.replace(tmp, path)
+        _fsync(os.path.dirname(path) or ".")
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp)
         raise
+
+
+def _fsync(path: str) -> None:
+    """Flushes the file or folder ``path`` to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 @contextlib.contextmanager

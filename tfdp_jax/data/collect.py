@@ -12,6 +12,7 @@ demonstrations (``experiments.evaluate --demos``). Both go through the format's 
 (``save_episode``, ``save_meta``): validated and atomic.
 """
 
+import contextlib
 import math
 import os
 import time
@@ -58,6 +59,10 @@ def collect_demos(
     env = make_env(task, image_size=image_size, **env_options)
     max_attempts = max_attempts or 2 * episodes + batch_size
     os.makedirs(out_dir, exist_ok=True)
+    # meta.json, written last, marks a complete collection: an earlier one's must not describe
+    # the mix of its episodes and ours that an interrupt would leave
+    with contextlib.suppress(FileNotFoundError):
+        os.remove(os.path.join(out_dir, "meta.json"))
     root = jax.random.PRNGKey(seed)
     attempted = succeeded = batch = 0
     reset_keys = []
