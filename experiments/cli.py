@@ -75,7 +75,8 @@ def comma_list(flag: str, text: str, known) -> list[str]:
 
 
 def by_preset(presets: dict, value) -> str:
-    """'paper 40000, quick 3000, smoke 50': a field's default in each preset, for help strings."""
+    """'gpu 200 epochs, paper 150 epochs, quick 3000 steps': a field's default in each preset,
+    for help strings."""
     return ", ".join(f"{name} {value(preset)}" for name, preset in sorted(presets.items()))
 
 

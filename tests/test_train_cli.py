@@ -28,10 +28,15 @@ def test_recipe_flags_override_the_preset_and_nothing_else():
 
 
 def test_steps_replace_a_presets_epochs_and_cannot_be_given_with_them():
-    _, config = _configs("--preset", "quick", "--train-steps", "7")
+    _, config = _configs("--preset", "gpu", "--train-steps", "7")
     assert (config.num_steps, config.epochs) == (7, None)
     with pytest.raises(SystemExit):
         train.parse_args(["--task", "keyboard", "--train-steps", "7", "--epochs", "2"])
+    # the same through --set (the gpu preset counts epochs, which would resolve num_steps away)
+    _, config = _configs("--preset", "gpu", "--set", "train.num_steps=7")
+    assert (config.num_steps, config.epochs) == (7, None) and config.for_frames(1000).num_steps == 7
+    with pytest.raises(ValueError, match="num_steps or as epochs, not both"):
+        _configs("--preset", "gpu", "--set", "train.num_steps=7", "train.epochs=2")
 
 
 @pytest.mark.parametrize("flags, message", [
@@ -106,9 +111,10 @@ def test_set_reaches_any_field_of_both_halves_of_the_preset_together():
 
 def test_the_help_gives_each_presets_real_run_length():
     text = " ".join(train.build_parser().format_help().split())
-    gpu, paper = PRESETS["gpu"].train, PRESETS["paper"].train
-    assert gpu.epochs is not None and paper.epochs is None  # one preset of each kind
-    assert f"gpu {gpu.epochs:g} epochs" in text and f"paper {paper.num_steps} steps" in text
+    gpu, paper, quick = PRESETS["gpu"].train, PRESETS["paper"].train, PRESETS["quick"].train
+    assert gpu.epochs == 200 and paper.epochs == 150 and quick.epochs is None  # both kinds
+    assert f"gpu {gpu.epochs:g} epochs" in text and f"paper {paper.epochs:g} epochs" in text
+    assert f"quick {quick.num_steps} steps" in text
 
 
 def test_the_task_only_flags_are_refused_with_data(capsys):

@@ -45,11 +45,13 @@ def override(config, assignments: Sequence[str]):
     ``'field=value'`` of ``assignments`` applied together, a field of a nested group named by dots
     (``'policy.n_action_steps=8'`` for a preset); all are checked as one change, so that
     ``policy.horizon=12 policy.n_action_steps=8`` passes, and a later assignment of the same field
-    wins.
+    wins. A training length in steps (``train.num_steps``) replaces one in epochs, as
+    ``--train-steps`` does.
 
     Raises:
       ValueError naming the assignment and what was expected: an unknown field (with the known
-      ones), a value of the wrong type, or a value the configuration's checks reject.
+      ones), a value of the wrong type, a value the configuration's checks reject, or both
+      ``num_steps`` and ``epochs`` of a training configuration.
     """
     changes: dict = {}
     for text in assignments:
@@ -57,6 +59,12 @@ def override(config, assignments: Sequence[str]):
         if not equals or not name.strip():
             raise ValueError(f"--set {text!r}: must look like {_form(config)}")
         _place(config, changes, name.strip().split("."), value.strip(), text)
+    training = changes.get("train") if isinstance(config, Preset) else changes
+    if isinstance(config, (Preset, train_config.TrainConfig)) and training and "num_steps" in training:
+        if training.get("epochs") is not None:
+            raise ValueError(f"--set {' '.join(assignments)}: give the training length as num_steps "
+                             "or as epochs, not both")
+        training["epochs"] = None
     return _apply(config, changes, " ".join(assignments))
 
 

@@ -15,8 +15,7 @@ class TrainConfig:
       learning_rate, adam_b1, adam_b2, adam_eps, weight_decay: AdamW (1e-4, 0.95, 0.999, 1e-8, 1e-6).
       warmup_steps: linear warm-up from 0, then cosine decay to 0 at ``num_steps`` (500).
       batch_size: the GLOBAL batch, split evenly over the devices (32).
-      num_steps: optimiser steps of the whole run; 40,000 is about the paper's 150 epochs of
-        30 demonstrations of ~300 frames at batch 32.
+      num_steps: optimiser steps of the whole run (when ``epochs`` is None).
       epochs: if set, the run's length in passes over the training frames instead:
         ``num_steps = ceil(epochs · frames / batch_size)``, resolved by ``for_frames`` when the
         dataset is known (the paper reports its budget as 150 epochs).
@@ -76,8 +75,9 @@ class TrainConfig:
         return cls(**json.loads(text))
 
 
-PAPER = TrainConfig()
-"""The paper's optimisation (batch 32, ~150 epochs of its demonstrations)."""
+PAPER = TrainConfig(epochs=150.0)
+"""The paper's optimisation: AdamW 1e-4 at batch 32 for 150 epochs of its demonstrations (the
+paper's checkpoint; about 17,900 steps for 30 keyboard demonstrations)."""
 
 SMOKE = TrainConfig(batch_size=8, num_steps=50, warmup_steps=10, checkpoint_every=50, log_every=10)
 """A pipeline check of a few dozen steps."""
