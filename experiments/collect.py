@@ -30,7 +30,7 @@ def parse_args(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--batch-size", type=int, default=None,
-                        help="episodes per vmapped rollout (default: 8 on a GPU, 1 on the CPU)")
+                        help="episodes per vmapped rollout (default: 32 on an accelerator, 1 on the CPU)")
     add_global_camera_tilt(parser)
     parser.add_argument("--preview", action="store_true", help="write preview.png of episode 0")
     args = parser.parse_args(argv)

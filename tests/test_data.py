@@ -248,6 +248,6 @@ def test_random_crop_offsets_cover_the_valid_range():
 def test_center_crop_and_crop_shape():
     images = np.random.default_rng(0).integers(0, 255, (2, 10, 13, 3)).astype(np.uint8)
     np.testing.assert_array_equal(center_crop(images, 7, 9), images[:, 1:8, 2:11])
-    assert crop_shape(128, 128) == (115, 115) and crop_shape(240, 320) == (216, 288)
+    assert crop_shape(128, 128, 0.9) == (115, 115) and crop_shape(240, 320, 0.9) == (216, 288)
     with pytest.raises(ValueError, match="crop"):
         center_crop(images, 11, 9)

@@ -9,11 +9,8 @@ Diffusion Policy crops 90 % of each side at random in training and the centre at
 import jax
 import jax.numpy as jnp
 
-CROP_FRACTION = 0.9
-
-
-def crop_shape(height: int, width: int, fraction: float = CROP_FRACTION) -> tuple[int, int]:
-    """The crop size keeping ``fraction`` of each side, rounded: (128, 128) -> (115, 115)."""
+def crop_shape(height: int, width: int, fraction: float) -> tuple[int, int]:
+    """The crop size keeping ``fraction`` of each side, rounded: (128, 128), 0.9 -> (115, 115)."""
     return round(height * fraction), round(width * fraction)
 
 

@@ -19,7 +19,6 @@ from tfdp_jax.data.episode import IMAGE_FIELDS, EpisodeFormatError, episode_path
 from tfdp_jax.data.render import TraceRendering, render_episode_views
 from tfdp_jax.trace import Camera
 
-IMAGE_STREAMS = IMAGE_FIELDS + ("trace", "focused_global")
 """The image streams a Dataset holds: the three cameras and the two rendered trace views."""
 
 

@@ -88,10 +88,6 @@ class Rollouts:
     compile_seconds: float = struct.field(pytree_node=False, default=float("nan"))
     run_seconds: float = struct.field(pytree_node=False, default=float("nan"))
 
-    @property
-    def success_rate(self) -> float:
-        return float(np.mean(np.asarray(self.success)))
-
 
 def episode_keys(seeds: jax.Array, sampler_rng_seed: int) -> tuple[jax.Array, jax.Array]:
     """(reset keys (N, 2), per-seed sampler keys (N, 2)) of int32[N] ``seeds``."""
@@ -287,38 +283,6 @@ def compile_evaluation(env, runner, num_seeds: int, *, compiler_options: dict | 
     compiled = lowered.compile(compiling.compiler_options() if compiler_options is None else compiler_options)
     return CompiledEvaluation(compiled=compiled, num_seeds=num_seeds,
                               compile_seconds=time.perf_counter() - began, jaxpr=traced.jaxpr)
-
-
-def evaluate(env, runner, seeds: Sequence[int], *, sampler_rng_seed: int = 0,
-             reset_keys=None, record_frames: bool = False,
-             progress: Callable[[str], None] | None = None,
-             on_steps: Callable[[int], None] | None = None, **options) -> Rollouts:
-    """Compiles and runs the closed-loop episodes of ``seeds``; see the module docstring.
-
-    Args:
-      env: a ``tfdp_jax.sim.Env``.
-      runner: e.g. ``tfdp_jax.policy.Runner(policy, params)``.
-      seeds: the episodes' seeds (ints).
-      sampler_rng_seed: the root of the sampler's noise.
-      reset_keys: uint32[N, 2] scenes to start from instead of the seeds' own (``CompiledEvaluation``).
-      record_frames: return the first seed's global view at every step (for a video).
-      progress: called with 'compiling', 'running' and 'done'.
-      on_steps: called while it runs with the episode-steps just finished (``make_rollout``);
-        they add up to len(seeds) x env.max_steps.
-      options: runner_axes, over_seeds, report_every (see ``make_rollout``).
-
-    Returns:
-      Rollouts, with compile_seconds and run_seconds.
-    """
-    seeds = _seed_array(seeds)
-    report = progress or (lambda stage: None)
-    report("compiling")
-    evaluation = compile_evaluation(env, runner, seeds.shape[0], record_frames=record_frames,
-                                    on_steps=on_steps, **options)
-    report("running")
-    rollouts = evaluation(runner, seeds, sampler_rng_seed, reset_keys)
-    report("done")
-    return rollouts
 
 
 def _seed_array(seeds) -> jax.Array:

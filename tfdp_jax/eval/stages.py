@@ -29,7 +29,7 @@ import numpy as np
 KEYBOARD_STAGES = ("approach", "press_space_1", "hover_1", "to_delete", "press_delete",
                    "hover_delete", "back_to_space", "press_space_2", "hover_2", "home")
 PRESS_BAND = 0.02
-"""m: a press is within 2 cm of the deepest commanded z (the expert's stroke is 7.2 cm)."""
+"""m: a press is within 2 cm of the deepest commanded z (the expert's stroke, from the hover 6 cm above the key to 2.5 cm below its top, is 8.5 cm)."""
 STILL = 0.001
 """m per control step: a commanded position that changes by less than 1 mm does not move."""
 

@@ -26,6 +26,8 @@ import jax.numpy as jnp
 from tfdp_jax.data.render import TraceRendering
 from tfdp_jax.diffusion import KINDS
 from tfdp_jax.data import crop_shape
+from tfdp_jax.models.encoder import POOLS
+from tfdp_jax.models.resnet import STAGE_WIDTHS
 
 VARIANT_STREAMS = {
     "dp": ("global", "side", "wrist"),
@@ -36,9 +38,7 @@ VARIANT_STREAMS = {
 """The image streams each variant encodes (every variant also encodes ee_pos)."""
 
 VARIANTS = tuple(VARIANT_STREAMS)
-POOLS = ("avg", "spatial_softmax")
 DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
-RESNET18_WIDTHS = (64, 128, 256, 512)
 _UNET_MULTIPLE = 4
 
 
@@ -83,7 +83,7 @@ class PolicyConfig:
     clip_sample: bool = True
     image_pool: str = "avg"
     num_keypoints: int = 32
-    trunk_widths: tuple[int, ...] = RESNET18_WIDTHS
+    trunk_widths: tuple[int, ...] = STAGE_WIDTHS
     ee_pos_widths: tuple[int, ...] = (64, 64)
     down_dims: tuple[int, ...] = (512, 1024, 2048)
     kernel_size: int = 5

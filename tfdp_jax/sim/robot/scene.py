@@ -12,7 +12,6 @@ import numpy as np
 
 from tfdp_jax.sim.robot import fr3
 
-WORKSPACE_CENTER = (0.5, 0.0, 0.0)
 GLOBAL_CAMERA = dict(pos=(0.43, 0.0, 1.1), target=(0.43, 0.0, 0.0), up=(1.0, 0.0, 0.0), fovy=45.0)
 SIDE_CAMERA = dict(pos=(0.62, -0.6, 0.42), target=(0.42, 0.0, 0.15), up=(0.0, 0.0, 1.0), fovy=55.0)
 CAMERA_NAMES = ("global", "side", "wrist")
