@@ -90,7 +90,8 @@ def bench_config(size, points, batch, args, rng):
                                   frames=1)
     else:
         row["numpy_us"] = None  # per frame it equals the batch-1 figure (one frame at a time)
-    row["speedup_vs_paper"] = PAPER_FIELD_US / row["separable_us"]
+    # the paper's figure is one frame's latency: compared with batch 1 only, not a batch's share
+    row["speedup_vs_paper"] = PAPER_FIELD_US / row["separable_us"] if batch == 1 else None
     return row
 
 
@@ -104,7 +105,7 @@ def format_table(rows) -> str:
         lines.append(
             f"| {r['size']} | {r['points']} | {r['batch']} | {cell(r['naive_us'], '.1f')} "
             f"| {r['separable_us']:.1f} | {r['accumulate_us']:.2f} | {numpy_cell} "
-            f"| {cell(r['speedup_vs_naive'], '.1f')} | {r['speedup_vs_paper']:.1f} |")
+            f"| {cell(r['speedup_vs_naive'], '.1f')} | {cell(r['speedup_vs_paper'], '.1f')} |")
     return "\n".join(lines)
 
 

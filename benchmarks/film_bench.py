@@ -17,6 +17,7 @@ The same command runs on CPU and GPU.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -24,11 +25,21 @@ import jax.numpy as jnp
 from benchmarks.timing import compile_seconds, report, run_meta, save_rows, time_call
 from tfdp_jax.diffusion import make_sampler
 from tfdp_jax.models import ConditionalUnet1D
+from tfdp_jax.policy import ObservationEncoder
 from tfdp_jax.presets import PRESETS
 
 ACTION_DIM = 4
-CONDITION_WIDTH = {"paper": 6336, "quick": 1632, "smoke": 3 * (4 * 16 + 16)}
-"""The tfdp variant's condition width G per preset: 3 observations x (4 streams x F + P)."""
+
+
+def condition_width(config) -> int:
+    """G, the width of the tfdp variant's condition for ``config``'s networks (observations x
+    (4 streams x F + P)), by shape inference of its encoder."""
+    config = dataclasses.replace(config, variant="tfdp")
+    obs = {s: jax.ShapeDtypeStruct((1, config.obs_steps, *config.crop_size, 3), jnp.float32)
+           for s in config.streams}
+    obs["ee_pos"] = jax.ShapeDtypeStruct((1, config.obs_steps, 3), jnp.float32)
+    encoder = ObservationEncoder(config)
+    return jax.eval_shape(lambda o: encoder.init_with_output(jax.random.key(0), o)[0], obs).shape[-1]
 
 
 def bench(preset: str, sampler_kind: str, rounds: int) -> dict:
@@ -38,7 +49,7 @@ def bench(preset: str, sampler_kind: str, rounds: int) -> dict:
     sampler = make_sampler(sampler_kind, config.num_train_steps)
     shape = (1, config.horizon, ACTION_DIM)
     key_params, key_cond, key_noise = jax.random.split(jax.random.key(0), 3)
-    cond = jax.random.normal(key_cond, (1, CONDITION_WIDTH[preset]))
+    cond = jax.random.normal(key_cond, (1, condition_width(config)))
     params = jax.jit(unet.init)(key_params, jnp.zeros(shape), jnp.zeros((1,), jnp.int32), cond)
 
     @jax.jit

@@ -77,9 +77,9 @@ def control_call(env, batch: int, steps: int):
     target = jnp.asarray(np.append(env.home_tcp + np.array([0.1, 0.05, -0.2]), 1.0), jnp.float32)
 
     def episode(state):
-        def step(s, _):
+        def step(s, _):  # every camera's pixels feed the output, so XLA renders all three
             obs = env.observe(s)
-            return env.step(s, target), obs["global"][0, 0, 0]
+            return env.step(s, target), sum(obs[name].sum(dtype=jnp.int32) for name in env.camera_names)
         return jax.lax.scan(step, state, None, length=steps)
 
     run = jax.jit(jax.vmap(episode))

@@ -163,7 +163,8 @@ def read_benchmarks(folder: str) -> dict[str, list[dict]]:
         if data.get("meta", {}).get("benchmark") == "infer_bench":
             groups: dict[str, dict] = {}
             for row in data["rows"]:
-                setting = (f"{data['meta']['device']}, {row['sampler']}, {row['dtype']}, "
+                cast = f", weights cast {row['weights_cast']}" if row.get("weights_cast") else ""
+                setting = (f"{data['meta']['device']}, {row['sampler']}, {row['dtype']}{cast}, "
                            f"{row['image_size']} px")
                 groups.setdefault(setting, {})[row["variant"]] = row["chunk_ms"]
             found["inference"] += [{"source": source, "setting": s, "values": v} for s, v in groups.items()]

@@ -115,6 +115,16 @@ def test_q3_reads_benchmark_json_and_says_not_measured_without_it(tmp_path):
             "not measured | 11.00 ms (+10.0 %) |") in lines
     assert ("| ours: GPU X, paper preset, batch 32, float32, 128 px (train.json) | 1,024 MiB | "
             "3,072 MiB (+200.0 %) | not measured | not measured |") in lines
+    # bfloat16 rows with the weights cast once and, the baseline, at every step: kept apart
+    cast = [{"variant": v, "sampler": "ddim", "dtype": "bfloat16", "image_size": 128, "chunk_ms": ms,
+             "weights_cast": how} for v, how, ms in (("dp", "once", 8.0), ("dp", "every step", 12.0),
+                                                      ("tfdp", "once", 8.5), ("tfdp", "every step", 13.0))]
+    (tmp_path / "infer.json").write_text(json.dumps({**infer, "rows": cast}))
+    lines = tables.table_q3(tables.read_benchmarks(str(tmp_path)), "b").splitlines()
+    assert ("| ours: GPU X, ddim, bfloat16, weights cast once, 128 px (infer.json) | 8.00 ms | "
+            "not measured | not measured | 8.50 ms (+6.2 %) |") in lines
+    assert ("| ours: GPU X, ddim, bfloat16, weights cast every step, 128 px (infer.json) | 12.00 ms | "
+            "not measured | not measured | 13.00 ms (+8.3 %) |") in lines
 
 
 # ---------------------------------------------------------------- the command

@@ -4,7 +4,7 @@ An episode is recorded step by step: at control step ``t`` the observation ``o_t
 images and the TCP position) is taken, the expert's action ``a_t`` is applied, and the env steps.
 A batch of episodes is reset and planned in one jitted call and rolled out in another, a ``vmap``
 of a ``lax.scan`` over ``env.max_steps`` steps (``recorded_rollout``); each episode is then cut
-to the expert's own length (``ceil(plan.duration)`` steps) and kept only if it succeeded
+to the expert's own length (``ceil(plan.ends[-1])`` steps, when it reaches its last waypoint) and kept only if it succeeded
 (``tfdp_jax.data.collect.collect_demos`` writes the kept ones as a dataset).
 """
 

@@ -30,11 +30,6 @@ class Plan:
     waypoints: jax.Array
     ends: jax.Array
 
-    @property
-    def duration(self) -> jax.Array:
-        """float32[], the time (control steps) at which the plan reaches its last waypoint."""
-        return self.ends[-1]
-
 
 def min_jerk(s: jax.Array) -> jax.Array:
     """m(s) = 10 s³ - 15 s⁴ + 6 s⁵ for s clipped to [0, 1]."""
