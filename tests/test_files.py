@@ -109,5 +109,17 @@ def test_the_new_contents_reach_the_disk_before_the_rename_and_the_rename_after(
     monkeypatch.setattr(os, "fsync", fsync)
     monkeypatch.setattr(os, "replace", replace)
     write_text(path, "new")
-    tmp = str(tmp_path / "results.tmp.json")
+    tmp = events[0][1]
+    assert os.path.dirname(tmp) == str(tmp_path) and tmp.endswith(".tmp.json")
     assert events == [("fsync", tmp, "new"), ("replace", tmp, path), ("fsync", str(tmp_path), None)]
+
+
+def test_two_writers_of_one_target_at_once_do_not_share_a_temporary_file(tmp_path):
+    path = str(tmp_path / "tables.md")
+    with atomic_path(path) as first, atomic_path(path) as second:
+        assert first != second
+        for name, text in ((first, "first"), (second, "second")):
+            with open(name, "w") as f:
+                f.write(text)
+    assert (tmp_path / "tables.md").read_text() == "first"  # the outer write, which ended last
+    assert os.listdir(tmp_path) == ["tables.md"]

@@ -2,11 +2,15 @@
 
 Each writer fills a temporary file beside the target, flushes it to the disk (``fsync``) and then
 renames it over the target with ``os.replace``, which is atomic on POSIX file systems, and flushes
-the folder: the target holds either its old contents or the new ones, after a power loss too. A write that fails (a full disk, a value JSON cannot hold, an image encoder that
-stops mid-file) removes the temporary file, leaves the target untouched and raises. The temporary
-file keeps the target's extension (``plot.tmp.png`` for ``plot.png``), so that writers which choose
-the format from the name (matplotlib, imageio) write the target's format; it is not a name that
-the dataset and run readers take for theirs (``episode_000.tmp.npz`` is no ``episode_NNN.npz``).
+the folder: the target holds either its old contents or the new ones, after a power loss too.
+A write that fails (a full disk, a value JSON cannot hold, an image encoder that stops mid-file)
+removes the temporary file, leaves the target untouched and raises. The temporary file's name is
+the writer's own (``plot.<pid>-<random>.tmp.png`` for ``plot.png``), so that processes writing one
+target at once (side-by-side ``experiments.replicate`` runs writing ``tables.md``) each replace it
+whole, the last one winning; it keeps the target's extension, so that writers which choose the
+format from the name (matplotlib, imageio) write the target's format, and it is not a name that
+the dataset and run readers take for theirs (``episode_000.<...>.tmp.npz`` is no
+``episode_NNN.npz``).
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import uuid
 
 
 @contextlib.contextmanager
@@ -22,7 +27,7 @@ def atomic_path(path: str):
     file name; on a clean exit the file written there replaces ``path``, on an exception it is
     removed and ``path`` keeps what it held."""
     root, extension = os.path.splitext(path)
-    tmp = f"{root}.tmp{extension}"
+    tmp = f"{root}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp{extension}"
     try:
         yield tmp
         _fsync(tmp)
