@@ -7,24 +7,26 @@
 #   bash experiments/device_job.sh OUT 'python -m experiments.train --task keyboard ...' ['...' ...]
 #
 # OUT receives results.tgz (runs/*: the JSON files, metrics.jsonl, curve.json and each
-# snapshot's results.json and paths.npz, the figures (*.png), and any *.log) and job.log (stdout and stderr of every command, with timestamps).
+# snapshot's results.json and paths.npz, the figures (*.png), tables.md, and any *.log) and job.log (stdout and stderr of every command, with timestamps).
 set -uo pipefail
 out=$1; shift
 mkdir -p "$out" runs
 export PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$PWD/.jax_cache}
 
-collect_results() {
-  find runs -name '*.json' -o -name 'metrics.jsonl' -o -name '*.log' -o -name '*.png' -o -name '*.npz' | tar czf "$out/results.tgz.tmp" -T - 2>/dev/null
-  mv -f "$out/results.tgz.tmp" "$out/results.tgz"
+collect_results() {  # each caller its own temporary archive: the watcher's may still be running
+  local tmp="$out/results.tgz.$BASHPID.tmp"
+  find runs -name '*.json' -o -name 'metrics.jsonl' -o -name '*.log' -o -name '*.png' -o -name '*.npz' \
+    -o -name '*.md' | tar czf "$tmp" -T - 2>/dev/null
+  mv -f "$tmp" "$out/results.tgz"
 }
 
 ( while sleep 20; do collect_results; done ) &
 watcher=$!
-trap 'kill $watcher 2>/dev/null; collect_results' EXIT
+trap 'kill $watcher 2>/dev/null; wait $watcher 2>/dev/null; collect_results; rm -f "$out"/results.tgz.*.tmp' EXIT
 
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee -a "$out/job.log"
 for command in "$@"; do
   echo "== $(date -u +%H:%M:%S) $command" | tee -a "$out/job.log"
-  bash -c "$command" 2>&1 | tr '\r' '\n' | grep -v 'ETA' | tee -a "$out/job.log"
+  bash -c "$command" 2>&1 | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v 'ETA' | tee -a "$out/job.log"
   echo "== $(date -u +%H:%M:%S) exit ${PIPESTATUS[0]}" | tee -a "$out/job.log"
 done
