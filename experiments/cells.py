@@ -119,10 +119,11 @@ def cell_folder(out: str, cell: Cell, disturbance: int = 0) -> str:
 
 
 def finished_results(folder: str, seeds: Sequence[int], disturbance: int = 0,
-                     scene: dict | None = None) -> dict | None:
+                     scene: dict | None = None, max_steps: int | None = None) -> dict | None:
     """The ``results.json`` in ``folder`` if it holds the evaluation of ``seeds`` at
     ``disturbance`` in ``scene`` (scene options, ``tfdp_jax.sim.SCENE_OPTIONS``; unnamed ones,
-    and those a results file from before them lacks, at their defaults), else None."""
+    and those a results file from before them lacks, at their defaults) with episodes of
+    ``max_steps`` control steps (if given), else None."""
     path = os.path.join(folder, RESULTS)
     if not os.path.exists(path):
         return None
@@ -130,5 +131,6 @@ def finished_results(folder: str, seeds: Sequence[int], disturbance: int = 0,
         results = json.load(f)
     defaults = {name: getattr(EnvConfig(), name) for name in SCENE_OPTIONS}
     same = (results.get("seeds") == list(seeds) and results.get("disturbance", 0) == disturbance
-            and {**defaults, **results.get("scene", {})} == {**defaults, **(scene or {})})
+            and {**defaults, **results.get("scene", {})} == {**defaults, **(scene or {})}
+            and (max_steps is None or results.get("max_steps") == max_steps))
     return results if same else None

@@ -16,9 +16,11 @@ benchmark JSON in ``--bench-dir`` (``experiments.tables.read_benchmarks``) and t
 For each cell in turn it collects the task's demonstrations if they are not cached under
 ``--data-root`` (shared by all cells of the task), trains (``experiments.train.run_job``), evaluates
 clean and, for a Table 2 cell, disturbed, each evaluation's ``results.json`` and ``paths.npz``
-written into the cell's folder as soon as it is done. A cell whose results of the same seeds (and
-the same camera) are there is skipped, and an interrupted cell resumes from its last checkpoint, so
-a replicate run again continues where it stopped. ``--cells`` picks cells by glob patterns ('keyboard/*',
+written into the cell's folder as soon as it is done. A cell whose results of the same seeds,
+camera and time limit are there, evaluated at its run's latest checkpoint, is skipped, and an
+interrupted cell resumes from its last checkpoint, so a replicate run again continues where it
+stopped. A cell that fails (its run busy in another process, a NaN loss) leaves the others to
+run; an interrupt stops them all. ``--cells`` picks cells by glob patterns ('keyboard/*',
 '*/tfdp/ddim', 'drawers/dp'), so that the work can be spread over several sessions into one
 ``--out``; ``--dry-run`` lists the cells and which are finished, and runs nothing;
 ``--collect-only`` collects the chosen cells' demonstrations and stops (before several replicate
@@ -102,13 +104,32 @@ def scene(args: argparse.Namespace) -> dict:
     return {"global_camera_tilt_deg": args.global_camera_tilt}
 
 
+def finished(args, cell: cells.Cell, seeds, disturbance: int = 0) -> dict | None:
+    """The cell's results at ``disturbance`` if they are those of these options (seeds, scene,
+    time limit: ``--eval-max-steps``, else the task's), else None."""
+    max_steps = args.eval_max_steps or TASKS[cell.task].config_class().max_steps
+    return cells.finished_results(cells.cell_folder(args.out, cell, disturbance), seeds, disturbance,
+                                  scene(args), max_steps)
+
+
+def _stale(run: str, step: int | None) -> bool:
+    """Whether the run folder's latest checkpoint is another step than the ``step`` its results
+    were evaluated at (a run killed between its final results and its final checkpoint, which a
+    disturbed evaluation of the latest checkpoint would then not match)."""
+    from tfdp_jax.training import checkpoint_manager, read_run_files
+
+    if not os.path.isdir(os.path.join(run, "checkpoints")):
+        return False
+    latest = checkpoint_manager(run, read_run_files(run)[1]).latest_step()
+    return latest is not None and latest != step
+
+
 def status(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> str:
     """'finished', or what is left of the cell."""
     left = []
-    if cells.finished_results(cells.cell_folder(args.out, cell), seeds, scene=scene(args)) is None:
+    if finished(args, cell, seeds) is None:
         left.append("clean")
-    if disturbed and cells.finished_results(cells.cell_folder(args.out, cell, args.disturbance), seeds,
-                                            args.disturbance, scene(args)) is None:
+    if disturbed and finished(args, cell, seeds, args.disturbance) is None:
         left.append(f"disturbed_{args.disturbance}")
     if not left:
         return "finished"
@@ -147,7 +168,10 @@ def run_cell(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> int:
     clean_folder = cells.cell_folder(args.out, cell)
     policy, config = cell_configs(args, cell, core)
     sampler = None if cell.core == policy.sampler else cell.core  # the other of ddpm / ddim
-    if cells.finished_results(clean_folder, seeds, scene=scene(args)) is None:
+    clean = finished(args, cell, seeds)
+    if clean is not None and _stale(run, clean.get("checkpoint_step")):
+        clean = None  # killed between its results and its last checkpoint: resume, evaluate again
+    if clean is None:
         print(f"== {cell.name}: training {run}, evaluating into {clean_folder}", file=sys.stderr, flush=True)
         evaluation = train.EvalOptions(tuple(seeds), sampler=sampler, max_steps=args.eval_max_steps,
                                        out=clean_folder)
@@ -158,7 +182,7 @@ def run_cell(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> int:
         if code != 0:
             return code
     folder = cells.cell_folder(args.out, cell, args.disturbance)
-    if disturbed and cells.finished_results(folder, seeds, args.disturbance, scene(args)) is None:
+    if disturbed and finished(args, cell, seeds, args.disturbance) is None:
         print(f"== {cell.name}: evaluating {run} at disturbance {args.disturbance} into {folder}",
               file=sys.stderr, flush=True)
         code, _ = evaluate.exit_code(
@@ -175,16 +199,14 @@ def write_tables(args, tables, tasks, core, seeds) -> str:
     """Writes tables.md and tables.json of every cell of ``tables`` found finished in --out, then
     the figures; returns the markdown."""
     every = cells.plan(tables, tasks, core)
-    clean = {c.name: r for c in every
-             if (r := cells.finished_results(cells.cell_folder(args.out, c), seeds, scene=scene(args)))}
-    disturbed = {c.name: r for c in every if every[c] and (r := cells.finished_results(
-        cells.cell_folder(args.out, c, args.disturbance), seeds, args.disturbance, scene(args)))}
+    clean = {c.name: r for c in every if (r := finished(args, c, seeds))}
+    disturbed = {c.name: r for c in every if every[c] and (r := finished(args, c, seeds, args.disturbance))}
     benchmarks = read_benchmarks(args.bench_dir) if "q3" in tables else {}
     markdown = tables_markdown(tables, clean, disturbed, tasks, core, args.disturbance, benchmarks,
                                args.bench_dir)
     write_text(os.path.join(args.out, "tables.md"), markdown)
     record = tables_record(tables, clean, disturbed, tasks, core, args.disturbance, benchmarks)
-    record.update(preset=args.preset, eval_seeds=list(seeds))
+    record.update(preset=args.preset, eval_seeds=list(seeds), eval_max_steps=args.eval_max_steps)
     write_json(os.path.join(args.out, "tables.json"), record)
     write_figures(args.out, tasks, core, clean)
     return markdown
@@ -245,9 +267,10 @@ def main(argv=None) -> int:
         return collect_demonstrations(args, chosen, core)
     os.makedirs(args.out, exist_ok=True)
     code = 0
-    for cell in chosen:
-        code = run_cell(args, cell, planned[cell], core, seeds)
-        if code != 0:
+    for cell in chosen:  # a cell that fails (its run folder busy in another process, a NaN loss)
+        cell_code = run_cell(args, cell, planned[cell], core, seeds)  # leaves the others to run
+        code = code or cell_code
+        if cell_code == 130:  # Ctrl-C, or the planned SIGINT of a time limit: stop here
             break
     print(write_tables(args, tables, tasks, core, seeds))
     return code

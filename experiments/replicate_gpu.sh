@@ -12,7 +12,10 @@
 # the Unix time UNTIL, which checkpoints a training, so that the same call later resumes every
 # unfinished cell. Each process writes the tables of the cells it finds finished when it stops;
 # `experiments.replicate` with the same options and the finished cells' patterns, run anywhere on
-# the results, writes them all (it skips finished cells).
+# the results, writes them all (it skips finished cells). Cells that share a training run (the
+# ddpm and ddim cores of one variant and task) belong in one PATTERN: in two processes, the one
+# that finds the run busy leaves that cell for a later call. Exits with the first failed process's
+# status (0 when each finished or was stopped at UNTIL).
 set -uo pipefail
 until=$1
 IFS=, read -r -a patterns <<< "$2"  # as given: a glob such as 'keyboard/*' is replicate's, not the shell's
@@ -27,8 +30,16 @@ left=$(seconds_left) || exit 2
 timeout -s INT "$left" python -m experiments.replicate "$@" --cells "${patterns[@]}" --collect-only || exit
 left=$(seconds_left) || exit 2
 mkdir -p runs
+pids=()
 for pattern in "${patterns[@]}"; do
   timeout -s INT "$left" python -m experiments.replicate "$@" --cells "$pattern" \
     > "runs/replicate_${pattern//[^A-Za-z0-9_.-]/_}.log" 2>&1 &
+  pids+=($!)
 done
-wait
+status=0
+for i in "${!pids[@]}"; do
+  wait "${pids[$i]}"; code=$?
+  echo "$0: ${patterns[$i]}: exit $code" >&2
+  case $code in 0|124|130) ;; *) [ "$status" -ne 0 ] || status=$code ;; esac  # 124: stopped at UNTIL
+done
+exit "$status"

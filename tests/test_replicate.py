@@ -33,13 +33,15 @@ DELETE = (False, 3, "wrong event", "delete")
 LATE = (False, 0, "time limit", None)
 
 
-def write_cell(out, name, outcomes, disturbance=0):
+def write_cell(out, name, outcomes, disturbance=0, max_steps=None):
+    """The cell's results.json, its episodes of ``max_steps`` steps (default: the task's)."""
     folder = os.path.join(out, "cells", *name.split("/"))
     if disturbance:
         folder = os.path.join(folder, f"disturbed_{disturbance}")
     os.makedirs(folder, exist_ok=True)
+    task_steps = TASKS[name.split("/")[0]].config_class().max_steps
     with open(os.path.join(folder, "results.json"), "w") as f:
-        json.dump(results_of(outcomes, disturbance), f)
+        json.dump({**results_of(outcomes, disturbance), "max_steps": max_steps or task_steps}, f)
     return folder
 
 
@@ -146,6 +148,61 @@ def test_finished_cells_are_not_trained_again_and_the_tables_are_written(tmp_pat
     assert record["table_i"]["keyboard/dp/ddim"]["ours"]["failures"] == {"stage 0 time limit": 3}
     assert record["table_i"]["keyboard/dp/ddim"]["paper_pct"] == 8.33
     assert record["eval_seeds"] == [0, 1, 2] and record["core"] == "ddim"
+
+
+def test_results_of_another_time_limit_do_not_count_as_finished(tmp_path, monkeypatch):
+    """Evaluated with --eval-max-steps 270: finished for a rerun with 270, not for one with the
+    task's 180, whose tables would otherwise mix the two limits."""
+    write_cell(str(tmp_path), "keyboard/tfdp/ddim", [WIN] * 3, max_steps=270)
+    monkeypatch.setattr(train, "run_job", no_job)
+    options = ["--tables", "1", "--cells", "keyboard/tfdp", "--preset", "quick", "--eval-seeds", "3",
+               "--out", str(tmp_path)]
+    assert replicate.main([*options, "--eval-max-steps", "270"]) == 0
+    assert json.loads((tmp_path / "tables.json").read_text())["eval_max_steps"] == 270
+    with pytest.raises(AssertionError, match="trained again"):
+        replicate.main(options)
+
+
+def test_a_cell_whose_run_lost_its_last_checkpoint_is_resumed_and_evaluated_again(tmp_path, monkeypatch):
+    """Killed between its final results (step 10) and its final checkpoint: with the run's
+    latest checkpoint at step 5 the cell is not finished (a disturbed evaluation of the latest
+    checkpoint would not be of the results' network); with step 10 saved, it is."""
+    from tfdp_jax.policy import SMOKE, Normalizer, Policy
+    from tfdp_jax.training import TrainConfig, write_run_files
+
+    out = str(tmp_path)
+    folder = write_cell(out, "keyboard/tfdp/ddim", [WIN] * 3)
+    results = json.loads(open(os.path.join(folder, "results.json")).read())
+    (tmp_path / "cells" / "keyboard" / "tfdp" / "ddim" / "results.json").write_text(
+        json.dumps({**results, "checkpoint_step": 10}))
+    run = os.path.join(out, "runs", "keyboard", "tfdp_ddim")
+    bounds = np.zeros(4, np.float32), np.ones(4, np.float32)
+    normalizer = Normalizer(action_low=bounds[0], action_high=bounds[1], ee_pos_low=bounds[0][:3],
+                            ee_pos_high=bounds[1][:3])
+    write_run_files(run, Policy(normalizer=normalizer, config=SMOKE, action_dim=4), TrainConfig())
+    os.makedirs(os.path.join(run, "checkpoints", "5"))
+    jobs = []
+    monkeypatch.setattr(train, "run_job", lambda policy, config, folder, **_: jobs.append(folder) or (0, None))
+    options = ["--tables", "1", "--cells", "keyboard/tfdp", "--preset", "quick", "--eval-seeds", "3",
+               "--out", out]
+    assert replicate.main(options) == 0 and jobs == [run]
+    os.makedirs(os.path.join(run, "checkpoints", "10"))
+    jobs.clear()
+    assert replicate.main(options) == 0 and jobs == []
+
+
+def test_a_failed_cell_leaves_the_others_to_run_and_an_interrupt_stops_them(tmp_path, monkeypatch):
+    for first_code, runs, code in ((2, 2, 2), (130, 1, 130)):
+        jobs = []
+
+        def job(policy, config, folder, **_):
+            jobs.append(folder)
+            return (first_code if len(jobs) == 1 else 0), None
+
+        monkeypatch.setattr(train, "run_job", job)
+        assert replicate.main(["--tables", "1", "--cells", "keyboard/dp", "keyboard/tfdp", "--preset",
+                               "quick", "--eval-seeds", "3", "--out", str(tmp_path)]) == code
+        assert len(jobs) == runs
 
 
 def test_results_of_other_seeds_do_not_count_as_finished(tmp_path, monkeypatch):
