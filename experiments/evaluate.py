@@ -329,7 +329,9 @@ def main(argv=None) -> int:
                               demos=args.demos, disturbance=args.disturbance,
                               n_action_steps=args.n_action_steps)
 
-    code, results = exit_code(evaluation, "the evaluation stopped; its results (results.json, paths.npz) are written once every episode has run, before any figure")
+    code, results = exit_code(evaluation, "the evaluation stopped; its results (results.json, "
+                                          "paths.npz) are written once every episode has run, "
+                                          "before any figure")
     if code == 0:
         print(f"compile {results['compile_seconds']:.1f} s, run {results['run_seconds']:.1f} s "
               f"({len(results['seeds'])} seeds x {results['max_steps']} steps)")
