@@ -45,18 +45,14 @@ if [ "$mode" = parallel ]; then
   until=$2; shift 2
   left=$((until - $(date +%s)))
   [ "$left" -gt 0 ] || { echo "$0: UNTIL ($until) has passed" >&2; exit 2; }
-  pids=()
+  . "$(dirname "$0")/wait_all.sh"
+  pids=() names=()
   for spec in "$@"; do
     timeout -s INT "$left" bash "$0" long $spec > "runs/long_${spec// /_}${tilted}.log" 2>&1 &
-    pids+=($!)
+    pids+=($!) names+=("$spec")
   done
-  status=0
-  for i in "${!pids[@]}"; do
-    wait "${pids[$i]}"; code=$?
-    echo "$0: ${*:i+1:1}: exit $code" >&2
-    case $code in 0|124|130) ;; *) [ "$status" -ne 0 ] || status=$code ;; esac  # 124: stopped at UNTIL
-  done
-  exit "$status"
+  wait_all
+  exit
 fi
 echo "usage: $0 long EPOCHS [VARIANT [BATCH [LIMIT [FIELD=VALUE ...]]]] | parallel UNTIL SPEC..." >&2
 exit 2

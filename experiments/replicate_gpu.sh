@@ -30,16 +30,11 @@ left=$(seconds_left) || exit 2
 timeout -s INT "$left" python -m experiments.replicate "$@" --cells "${patterns[@]}" --collect-only || exit
 left=$(seconds_left) || exit 2
 mkdir -p runs
-pids=()
+. "$(dirname "$0")/wait_all.sh"
+pids=() names=()
 for pattern in "${patterns[@]}"; do
   timeout -s INT "$left" python -m experiments.replicate "$@" --cells "$pattern" \
     > "runs/replicate_${pattern//[^A-Za-z0-9_.-]/_}.log" 2>&1 &
-  pids+=($!)
+  pids+=($!) names+=("$pattern")
 done
-status=0
-for i in "${!pids[@]}"; do
-  wait "${pids[$i]}"; code=$?
-  echo "$0: ${patterns[$i]}: exit $code" >&2
-  case $code in 0|124|130) ;; *) [ "$status" -ne 0 ] || status=$code ;; esac  # 124: stopped at UNTIL
-done
-exit "$status"
+wait_all
