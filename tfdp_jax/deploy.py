@@ -31,23 +31,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tfdp_jax.data.episode import IMAGE_FIELDS
 from tfdp_jax.data.importers import Calibration, read_calibration, rescale_intrinsics, resize_image_jax
 from tfdp_jax.policy import Runner, RunnerState
 from tfdp_jax.trace import Camera
 from tfdp_jax.training import load_trained_policy
 
-CAMERAS = ("global", "side", "wrist")
-"""The frames ``act`` takes: the global camera (the calibrated one), the side and the wrist camera."""
+CAMERAS = IMAGE_FIELDS
+"""The frames ``act`` takes, the episode format's cameras: the global camera (the calibrated
+one), the side and the wrist camera."""
 
 
 def control_step(runner: Runner, state: RunnerState, frames: dict[str, jax.Array], ee_pos: jax.Array,
-                 rng: jax.Array) -> tuple[jax.Array, RunnerState]:
+                 root_key: jax.Array, episode: jax.Array, t: jax.Array) -> tuple[jax.Array, RunnerState]:
     """``Runner.step`` on the robot's frames (uint8[h, w, 3] each, any sizes) resized to the
-    policy's image size."""
+    policy's image size, sampling with ``fold_in(fold_in(root_key, episode), t)``."""
     size = runner.policy.config.image_size
     obs = {name: resize_image_jax(frames[name], size, size) for name in CAMERAS}
     obs["ee_pos"] = ee_pos
-    return runner.step(state, obs, rng)
+    return runner.step(state, obs, jax.random.fold_in(jax.random.fold_in(root_key, episode), t))
 
 
 @dataclasses.dataclass
@@ -62,7 +64,7 @@ class RobotPolicy:
       grip_range: the grip values (open, closed) the policy's [0, 1] maps onto.
       max_steps: the trace buffer's length: an episode's positions after the first ``max_steps``
         no longer enter the trace and the field.
-      seed: the root of the sampler's keys.
+      root_key: the sampler's root key, ``PRNGKey(seed)``.
       checkpoint_step: the training step of the loaded parameters.
       compile_seconds: the time ``load`` spent compiling the control step.
     """
@@ -72,7 +74,7 @@ class RobotPolicy:
     frame_sizes: dict[str, tuple[int, int]]
     grip_range: tuple[float, float]
     max_steps: int
-    seed: int
+    root_key: jax.Array
     checkpoint_step: int
     compile_seconds: float
     _step: Any = dataclasses.field(repr=False)
@@ -125,12 +127,13 @@ class RobotPolicy:
         runner = Runner(policy, params)
         frames = {name: jax.ShapeDtypeStruct((h, w, 3), jnp.uint8) for name, (w, h) in sizes.items()}
         start = time.perf_counter()
+        root_key, counter = jax.random.PRNGKey(seed), jax.ShapeDtypeStruct((), jnp.int32)
         compiled = jax.jit(control_step).lower(runner, runner.init(camera, max_steps), frames,
                                                jax.ShapeDtypeStruct((3,), jnp.float32),
-                                               jax.random.PRNGKey(0)).compile()
+                                               root_key, counter, counter).compile()
         return cls(runner=runner, camera=camera, frame_sizes=sizes,
                    grip_range=(float(grip_range[0]), float(grip_range[1])), max_steps=max_steps,
-                   seed=seed, checkpoint_step=checkpoint_step,
+                   root_key=root_key, checkpoint_step=checkpoint_step,
                    compile_seconds=time.perf_counter() - start, _step=compiled)
 
     def reset(self) -> None:
@@ -165,9 +168,8 @@ class RobotPolicy:
         if self._t == self.max_steps:
             warnings.warn(f"step {self._t} of the episode: the trace holds max_steps = {self.max_steps} "
                           "positions, later ones do not enter it (load with a larger max_steps)")
-        key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), self._episode), self._t)
         action, self._state = self._step(self.runner, self._state, {name: frames[name] for name in CAMERAS},
-                                         ee_pos, key)
+                                         ee_pos, self.root_key, np.int32(self._episode), np.int32(self._t))
         self._t += 1
         action = np.array(action, np.float32)
         open_value, closed_value = self.grip_range
