@@ -9,8 +9,9 @@
                             "scene": the scene options its demonstrations were collected with}
                            (written by ``experiments.train``; read by ``experiments.open_loop``,
                            ``experiments.evaluate`` and the learning curve's evaluations)
-      checkpoints/<step>/  the TrainState at that step (orbax; written atomically: a temporary
-                           folder renamed when complete), the latest ``keep_checkpoints`` kept
+      checkpoints/<step>/  the TrainState at that step (orbax, its leaves packed into one array
+                           per dtype: ``packing``; written atomically: a temporary folder
+                           renamed when complete), the latest ``keep_checkpoints`` kept
       run.lock             held (``run_lock``) by the process writing into the folder
       incomplete_checkpoints/<step>/  step folders that could not be restored, moved aside by a
                            resumed run (``restore_latest``)
@@ -33,6 +34,7 @@ import orbax.checkpoint as ocp
 from tfdp_jax.files import write_json, write_text
 from tfdp_jax.policy import Normalizer, Policy, PolicyConfig
 from tfdp_jax.training.config import TrainConfig
+from tfdp_jax.training.packing import pack, packed_shapes, unpack
 from tfdp_jax.training.state import TrainState, create_train_state
 
 POLICY_CONFIG, NORMALIZER, TRAIN_CONFIG, TRAINING_DATA, CHECKPOINTS, LOCK, INCOMPLETE = (
@@ -166,18 +168,24 @@ def refuse_existing_run(out_dir: str, config: TrainConfig) -> None:
 
 
 def save_state(manager: ocp.CheckpointManager, state: TrainState) -> None:
-    """Saves an (unreplicated) TrainState under its step."""
-    manager.save(int(state.step), args=ocp.args.StandardSave(state), force=True)
+    """Saves an (unreplicated) TrainState under its step, packed (``packing.pack``)."""
+    manager.save(int(state.step), args=ocp.args.StandardSave(pack(state)), force=True)
     manager.wait_until_finished()
 
 
 def restore_state(manager: ocp.CheckpointManager, like: TrainState, step: int | None = None) -> TrainState:
-    """The TrainState at ``step`` (default the latest), with the structure of ``like``."""
+    """The TrainState at ``step`` (default the latest), with the structure of ``like`` (arrays
+    or ``jax.ShapeDtypeStruct`` leaves).
+
+    Raises:
+      FileNotFoundError: no checkpoint.
+      LayoutError: the checkpoint holds a state of other leaves than ``like``'s.
+    """
     step = manager.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"{manager.directory}: no checkpoint to restore")
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
-    return manager.restore(step, args=ocp.args.StandardRestore(abstract))
+    packed = manager.restore(step, args=ocp.args.StandardRestore(packed_shapes(like)))
+    return unpack(packed, like)
 
 
 def restore_latest(out_dir: str, config: TrainConfig, like: TrainState,

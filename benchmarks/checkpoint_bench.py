@@ -1,0 +1,94 @@
+"""Checkpoint save and restore of a TrainState: orbax's one array per leaf vs packed leaves.
+
+    python -m benchmarks.checkpoint_bench [--presets smoke quick] [--variant tfdp] [--rounds 3]
+        [--json FILE]
+
+For each preset's policy networks it builds the TrainState (params, EMA params, AdamW's moments,
+step, key) and times, into a fresh temporary folder:
+  per leaf  ``CheckpointManager.save`` / ``restore`` of the TrainState itself (every leaf its own
+            tensorstore array: the format before ``tfdp_jax.training.packing``);
+  packed    ``save_state`` / ``restore_state`` (one buffer and one size list per dtype).
+Each save waits until the checkpoint is on disk; each time is the best of ``--rounds`` (each
+round its own step). Runs unchanged on CPU and GPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+from benchmarks.timing import report, run_meta, save_rows
+from tfdp_jax.policy import Normalizer, Policy
+from tfdp_jax.presets import PRESETS
+from tfdp_jax.training import TrainConfig, checkpoint_manager, create_train_state, restore_state, save_state
+
+
+def _policy(preset: str, variant: str) -> Policy:
+    low, high = np.zeros(4, np.float32), np.ones(4, np.float32)
+    normalizer = Normalizer(action_low=low, action_high=high, ee_pos_low=low[:3], ee_pos_high=high[:3])
+    config = dataclasses.replace(PRESETS[preset].policy, variant=variant)
+    return Policy(normalizer=normalizer, config=config, action_dim=4)
+
+
+def _best(call, rounds: int) -> float:
+    seconds = []
+    for i in range(rounds):
+        start = time.perf_counter()
+        jax.block_until_ready(call(i))
+        seconds.append(time.perf_counter() - start)
+    return min(seconds)
+
+
+def bench(preset: str, variant: str, rounds: int) -> dict:
+    config = TrainConfig(keep_checkpoints=rounds + 1)
+    state = create_train_state(_policy(preset, variant), config)
+    jax.block_until_ready(state)
+    like = jax.eval_shape(lambda: state)
+    leaves = jax.tree.leaves(state)
+    row = {"preset": preset, "variant": variant, "leaves": len(leaves),
+           "MB": sum(leaf.nbytes for leaf in leaves) / 1e6}
+
+    manager = checkpoint_manager(tempfile.mkdtemp(), config)
+    row["per_leaf_save_s"] = _best(lambda i: manager.save(
+        i, args=ocp.args.StandardSave(state), force=True) or manager.wait_until_finished(), rounds)
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    row["per_leaf_restore_s"] = _best(lambda i: manager.restore(
+        i, args=ocp.args.StandardRestore(abstract)), rounds)
+
+    manager = checkpoint_manager(tempfile.mkdtemp(), config)
+    row["packed_save_s"] = _best(lambda i: save_state(manager, state.replace(step=state.step + i)), rounds)
+    row["packed_restore_s"] = _best(lambda i: restore_state(manager, like, step=i), rounds)
+    row["save_speedup"] = row["per_leaf_save_s"] / row["packed_save_s"]
+    row["restore_speedup"] = row["per_leaf_restore_s"] / row["packed_restore_s"]
+    return row
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--presets", nargs="+", default=["smoke", "quick"], choices=sorted(PRESETS))
+    parser.add_argument("--variant", default="tfdp")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    args = parser.parse_args(argv)
+    meta, rows = run_meta(command="checkpoint_bench", variant=args.variant), []
+    for preset in args.presets:
+        rows.append(bench(preset, args.variant, args.rounds))
+        print(rows[-1], flush=True)
+        save_rows(meta, rows, args.json)
+    header = "| preset | leaves | MB | save per leaf / packed (s) | restore per leaf / packed (s) |"
+    lines = [header, "|---|---:|---:|---:|---:|"] + [
+        f"| {r['preset']} {r['variant']} | {r['leaves']} | {r['MB']:.1f} | "
+        f"{r['per_leaf_save_s']:.2f} / {r['packed_save_s']:.2f} ({r['save_speedup']:.0f}x) | "
+        f"{r['per_leaf_restore_s']:.2f} / {r['packed_restore_s']:.2f} ({r['restore_speedup']:.0f}x) |"
+        for r in rows]
+    report("\n".join(lines), meta, rows, args.json)
+
+
+if __name__ == "__main__":
+    main()

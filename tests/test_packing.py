@@ -1,0 +1,87 @@
+"""Checkpoints of packed leaves: the buffers are the per-dtype concatenation of the docstring, a
+restore returns every leaf (value, shape, dtype) saved, and a state of another layout is refused."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+
+from tfdp_jax.training import TrainConfig, checkpoint_manager, restore_state, save_state
+from tfdp_jax.training.packing import LayoutError, pack, packed_shapes, unpack
+
+
+@struct.dataclass
+class State:
+    """A TrainState-like tree (leaves flatten in field order)."""
+
+    count: jax.Array
+    params: dict
+    rng: jax.Array
+    scale: jax.Array
+    step: jax.Array
+
+
+def _tree(rng, extra_leaf=False):
+    """A state of mixed dtypes: float32 matrices, int32 and uint32 scalars and keys, a bfloat16
+    vector, a 0-d float32."""
+    params = {"dense": rng.normal(size=(3, 4)).astype(np.float32),
+              "bias": rng.normal(size=(4,)).astype(np.float32),
+              "half": jnp.asarray(rng.normal(size=(5,)), jnp.bfloat16)}
+    if extra_leaf:
+        params["extra"] = np.zeros((2,), np.float32)
+    state = State(count=np.array([3], np.int32), params=params,
+                  rng=np.array([11, 4_000_000_000], np.uint32), scale=np.float32(0.5), step=np.int32(7))
+    return jax.tree.map(jnp.asarray, state)
+
+
+def _same(a, b):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        assert x.shape == y.shape and x.dtype == y.dtype
+        np.testing.assert_array_equal(np.asarray(x, np.float64), np.asarray(y, np.float64))
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+
+
+def test_each_dtype_is_one_buffer_of_its_leaves_in_flatten_order():
+    tree = _tree(np.random.default_rng(0))
+    packed = pack(tree)
+    assert set(packed) == {"float32", "int32", "uint32", "bfloat16"}
+    # by hand, in flatten order: count, params (its keys sorted: bias, dense, half), rng, scale, step
+    p = tree.params
+    np.testing.assert_array_equal(packed["float32"]["values"], np.concatenate(
+        [np.ravel(p["bias"]), np.ravel(p["dense"]), [tree.scale]]))
+    np.testing.assert_array_equal(packed["float32"]["sizes"], [4, 12, 1])
+    np.testing.assert_array_equal(packed["int32"]["values"], [3, 7])
+    np.testing.assert_array_equal(packed["uint32"]["values"], [11, 4_000_000_000])
+    assert packed["bfloat16"]["values"].dtype == jnp.bfloat16
+    shapes = packed_shapes(jax.eval_shape(lambda: tree))
+    assert jax.tree.map(lambda s: (s.shape, s.dtype), shapes) == jax.tree.map(
+        lambda a: (a.shape, a.dtype), packed)
+
+
+def test_unpack_restores_every_leaf_and_refuses_another_layout():
+    rng = np.random.default_rng(1)
+    tree = _tree(rng)
+    _same(unpack(pack(tree), tree), tree)
+    with pytest.raises(LayoutError, match=r"float32 leaves \(3\) differ from the expected 4 in size from leaf 2 on"):
+        unpack(pack(tree), _tree(rng, extra_leaf=True))
+    reshaped = tree.replace(scale=jnp.zeros((2,), jnp.float32))  # same leaves, one of another size
+    with pytest.raises(LayoutError, match="float32 leaves .* from leaf 2 on"):
+        unpack(pack(tree), reshaped)
+    without_bf16 = jax.tree.map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.bfloat16 else x, tree)
+    with pytest.raises(LayoutError, match=r"dtypes \['bfloat16', 'float32', 'int32', 'uint32'\]"):
+        unpack(pack(tree), without_bf16)
+
+
+def test_a_checkpoint_restores_the_state_saved_and_holds_two_arrays_per_dtype(tmp_path):
+    tree = _tree(np.random.default_rng(2))
+    manager = checkpoint_manager(str(tmp_path), TrainConfig())
+    save_state(manager, tree)
+    assert manager.latest_step() == 7  # the state's own step
+    _same(restore_state(manager, jax.eval_shape(lambda: tree)), tree)
+    _same(restore_state(checkpoint_manager(str(tmp_path), TrainConfig()), tree, step=7), tree)
+    metadata = manager.item_metadata(7)
+    assert {dtype: set(arrays) for dtype, arrays in metadata.items()} == {
+        d: {"values", "sizes"} for d in ("float32", "int32", "uint32", "bfloat16")}
+    with pytest.raises(LayoutError, match="float32 leaves"):  # orbax itself restores any shape
+        restore_state(manager, _tree(np.random.default_rng(2), extra_leaf=True))
