@@ -20,7 +20,7 @@ from tfdp_jax.data import read_episode, read_meta
 from tfdp_jax.data.importers import (Columns, parse_columns, read_calibration, rescale_intrinsics,
                                      resize_image, resize_image_jax, rodrigues)
 
-LENGTHS = (7, 5)
+LENGTHS = (8, 6)  # test_training's synthetic dataset: the smoke dp training step compiles once for both
 SIZE = 32
 ROWS, COLS = 2, 3  # source frames are SIZE*ROWS x SIZE*COLS
 FPS = 10
@@ -297,10 +297,11 @@ def test_imported_episodes_hold_the_known_values(imported):
 @pytest.mark.parametrize("imported", ["lerobot_v3", "zarr", "robomimic"], indirect=True)
 def test_each_format_trains_with_the_smoke_preset(imported, tmp_path):
     """One training per format (LeRobot v2.1 goes through the same reader into the same shapes).
-    The three datasets have the same shapes, so the programs compile once."""
+    The three datasets have the shapes of ``test_training``'s, so the programs compile once."""
     _, out = imported
     run = str(tmp_path / "run")
-    assert train.main(["--data", out, "--preset", "smoke", "--train-steps", "3", "--out", run]) == 0
+    assert train.main(["--data", out, "--preset", "smoke", "--variant", "dp", "--train-steps", "3",
+                       "--out", run]) == 0
     with open(os.path.join(run, "metrics.jsonl")) as f:
         records = [json.loads(line) for line in f]
     assert records[-1]["step"] == 3 and all(np.isfinite(r["loss"]) for r in records)
@@ -389,12 +390,12 @@ def test_a_calibration_from_rvec_is_rigid_and_right_handed(tmp_path):
 
 
 @pytest.mark.parametrize("override, message", [
-    ({"--global-key": "camera_9"}, "replay.zarr episode 0 (frames 0:7): key 'camera_9' is missing; there are action, camera_0"),
+    ({"--global-key": "camera_9"}, f"replay.zarr episode 0 (frames 0:{LENGTHS[0]}): key 'camera_9' is missing; there are action, camera_0"),
     ({"--ee-pos": "robot_eef_pos[0:2]"}, "the ee-pos columns robot_eef_pos[0:2] must be 3 (x, y, z), got 2"),
     ({"--action": "action[0:3]"}, "the action columns action[0:3] must be 4 (x, y, z, grip), got 3"),
     ({"--action": "action[0:3],action[9]"}, "'action[9]' is out of range: the array has 7 columns"),
     ({"--grip-open": "0"}, "outside the grip range (open 0, closed 1); give the source's open and closed values"),
-    ({"--side-key": "robot_eef_pos"}, "key 'robot_eef_pos' must be images uint8[T, H, W, 3], got float32[12, 3]"),
+    ({"--side-key": "robot_eef_pos"}, f"key 'robot_eef_pos' must be images uint8[T, H, W, 3], got float32[{sum(LENGTHS)}, 3]"),
 ])
 def test_a_bad_key_or_shape_is_rejected_naming_the_source_and_key(zarr_source, capsys, override, message):
     root, source = zarr_source
@@ -407,7 +408,8 @@ def test_channels_first_images_and_missing_lerobot_features_are_rejected(tmp_pat
     calibration = _write_calibration(tmp_path / "camera.json", "T_cw")
     source = write_robomimic(tmp_path / "chw.hdf5", image_layout="chw")
     err = _import_error(capsys, _import_argv("robomimic", source, str(tmp_path / "o1"), calibration))
-    assert "chw.hdf5 data/demo_0: key 'obs/global_image' must be images uint8[T, H, W, 3], got uint8[7, 3, 64, 96]" in err
+    assert ("chw.hdf5 data/demo_0: key 'obs/global_image' must be images uint8[T, H, W, 3], got "
+            f"uint8[{LENGTHS[0]}, 3, 64, 96]") in err
     lerobot = write_lerobot_v21(tmp_path / "lr")
     err = _import_error(capsys, _import_argv("lerobot_v21", lerobot, str(tmp_path / "o2"), calibration,
                                              **{"--wrist-key": "observation.images.hand"}))
