@@ -4,10 +4,14 @@
         [--json FILE]
 
 For each preset's policy networks it builds the TrainState (params, EMA params, AdamW's moments,
-step, key) and times, into a fresh temporary folder:
-  per leaf  ``CheckpointManager.save`` / ``restore`` of the TrainState itself (every leaf its own
-            tensorstore array: the format before ``tfdp_jax.training.packing``);
-  packed    ``save_state`` / ``restore_state`` (one buffer and one size list per dtype).
+step, key), its floating-point leaves drawn from N(0, 0.02^2) (a trained state's values, which
+orbax's compression shrinks as little as it does these; an initial state's zero moments compress
+to almost nothing), and times, into a fresh temporary folder:
+  per leaf  orbax's ``CheckpointManager.save`` / ``restore`` of the TrainState itself (every leaf
+            its own tensorstore array, copied before it is written: the format before
+            ``tfdp_jax.training.packing``);
+  packed    ``save_state`` / ``restore_state`` (one buffer and one size list per dtype, in chunks
+            of ``checkpoint.CHUNK_BYTES``, not copied; restored on the host).
 Each save waits until the checkpoint is on disk; each time is the best of ``--rounds`` (each
 round its own step). Runs unchanged on CPU and GPU.
 """
@@ -20,6 +24,7 @@ import tempfile
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
@@ -45,25 +50,36 @@ def _best(call, rounds: int) -> float:
     return min(seconds)
 
 
+def _trained_like(state, seed: int = 0):
+    """``state`` with each floating-point leaf drawn from N(0, 0.02^2) (on the host: a compiled
+    draw per leaf takes minutes to compile), the others kept."""
+    rng = np.random.default_rng(seed)
+    return jax.tree.map(lambda x: jax.device_put((0.02 * rng.standard_normal(x.shape, np.float32)).astype(x.dtype))
+                        if jnp.issubdtype(x.dtype, jnp.floating) else x, state)
+
+
 def bench(preset: str, variant: str, rounds: int) -> dict:
     config = TrainConfig(keep_checkpoints=rounds + 1)
-    state = create_train_state(_policy(preset, variant), config)
+    state = _trained_like(create_train_state(_policy(preset, variant), config))
     jax.block_until_ready(state)
     like = jax.eval_shape(lambda: state)
     leaves = jax.tree.leaves(state)
     row = {"preset": preset, "variant": variant, "leaves": len(leaves),
            "MB": sum(leaf.nbytes for leaf in leaves) / 1e6}
 
-    manager = checkpoint_manager(tempfile.mkdtemp(), config)
-    row["per_leaf_save_s"] = _best(lambda i: manager.save(
-        i, args=ocp.args.StandardSave(state), force=True) or manager.wait_until_finished(), rounds)
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
-    row["per_leaf_restore_s"] = _best(lambda i: manager.restore(
-        i, args=ocp.args.StandardRestore(abstract)), rounds)
+    with tempfile.TemporaryDirectory() as folder:
+        manager = ocp.CheckpointManager(folder, options=ocp.CheckpointManagerOptions(
+            max_to_keep=rounds + 1, enable_async_checkpointing=False))
+        row["per_leaf_save_s"] = _best(lambda i: manager.save(
+            i, args=ocp.args.StandardSave(state), force=True) or manager.wait_until_finished(), rounds)
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+        row["per_leaf_restore_s"] = _best(lambda i: manager.restore(
+            i, args=ocp.args.StandardRestore(abstract)), rounds)
 
-    manager = checkpoint_manager(tempfile.mkdtemp(), config)
-    row["packed_save_s"] = _best(lambda i: save_state(manager, state.replace(step=state.step + i)), rounds)
-    row["packed_restore_s"] = _best(lambda i: restore_state(manager, like, step=i), rounds)
+    with tempfile.TemporaryDirectory() as folder:
+        manager = checkpoint_manager(folder, config)
+        row["packed_save_s"] = _best(lambda i: save_state(manager, state.replace(step=state.step + i)), rounds)
+        row["packed_restore_s"] = _best(lambda i: restore_state(manager, like, step=i), rounds)
     row["save_speedup"] = row["per_leaf_save_s"] / row["packed_save_s"]
     row["restore_speedup"] = row["per_leaf_restore_s"] / row["packed_restore_s"]
     return row

@@ -1,5 +1,6 @@
-"""Checkpoints of packed leaves: the buffers are the per-dtype concatenation of the docstring, a
-restore returns every leaf (value, shape, dtype) saved, and a state of another layout is refused."""
+"""Checkpoints of packed leaves: the buffers are the per-dtype concatenation of the docstring
+(zero-padded to whole chunks), a restore returns every leaf (value, shape, dtype) saved, and a
+state of another layout is refused."""
 
 import jax
 import jax.numpy as jnp
@@ -7,6 +8,7 @@ import numpy as np
 import pytest
 from flax import struct
 
+import tfdp_jax.training.checkpoint
 from tfdp_jax.training import TrainConfig, checkpoint_manager, restore_state, save_state
 from tfdp_jax.training.packing import LayoutError, pack, packed_shapes, unpack
 
@@ -59,6 +61,26 @@ def test_each_dtype_is_one_buffer_of_its_leaves_in_flatten_order():
         lambda a: (a.shape, a.dtype), packed)
 
 
+def test_a_buffer_longer_than_one_chunk_ends_in_zeros_up_to_whole_chunks():
+    tree = _tree(np.random.default_rng(3))
+    packed = pack(tree, chunk_bytes=16)  # chunks of 4 float32, 4 int32 or uint32, 8 bfloat16
+    plain = pack(tree)
+    # 17 float32 values > 4: padded to 20 with zeros; the others fit one chunk and are left alone
+    np.testing.assert_array_equal(packed["float32"]["values"],
+                                  np.concatenate([plain["float32"]["values"], np.zeros(3, np.float32)]))
+    for name in ("int32", "uint32", "bfloat16"):
+        np.testing.assert_array_equal(packed[name]["values"], plain[name]["values"])
+    for name in packed:
+        np.testing.assert_array_equal(packed[name]["sizes"], plain[name]["sizes"])
+    shapes = packed_shapes(jax.eval_shape(lambda: tree), chunk_bytes=16)
+    assert jax.tree.map(lambda s: (s.shape, s.dtype), shapes) == jax.tree.map(
+        lambda a: (a.shape, a.dtype), packed)
+    _same(unpack(packed, tree), tree)
+    packed["float32"]["values"] = packed["float32"]["values"][:16]
+    with pytest.raises(LayoutError, match=r"float32 buffer holds 16 values, fewer than its leaves' 17"):
+        unpack(packed, tree)
+
+
 def test_unpack_restores_every_leaf_and_refuses_another_layout():
     rng = np.random.default_rng(1)
     tree = _tree(rng)
@@ -85,3 +107,16 @@ def test_a_checkpoint_restores_the_state_saved_and_holds_two_arrays_per_dtype(tm
         d: {"values", "sizes"} for d in ("float32", "int32", "uint32", "bfloat16")}
     with pytest.raises(LayoutError, match="float32 leaves"):  # orbax itself restores any shape
         restore_state(manager, _tree(np.random.default_rng(2), extra_leaf=True))
+
+
+def test_a_checkpoint_stores_a_long_buffer_in_chunks_of_the_chunk_size(tmp_path, monkeypatch):
+    """orbax chunks an array along divisors of its length: 1029 = 3 x 7^3 float32 in chunks of at
+    most 256 would be chunks of 147; padded to 1280 they are chunks of 256."""
+    monkeypatch.setattr(tfdp_jax.training.checkpoint, "CHUNK_BYTES", 1024)
+    rng = np.random.default_rng(4)
+    tree = _tree(rng).replace(params={"w": jnp.asarray(rng.normal(size=(1028,)), jnp.float32)})
+    manager = checkpoint_manager(str(tmp_path), TrainConfig())
+    save_state(manager, tree)
+    stored = manager.item_metadata(7)["float32"]["values"]
+    assert stored.shape == (1280,) and stored.storage.chunk_shape == (256,)
+    _same(restore_state(manager, jax.eval_shape(lambda: tree)), tree)

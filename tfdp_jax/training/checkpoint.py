@@ -10,7 +10,8 @@
                            (written by ``experiments.train``; read by ``experiments.open_loop``,
                            ``experiments.evaluate`` and the learning curve's evaluations)
       checkpoints/<step>/  the TrainState at that step (orbax, its leaves packed into one array
-                           per dtype: ``packing``; written atomically: a temporary folder
+                           per dtype: ``packing``, stored in chunks of ``CHUNK_BYTES``;
+                           written atomically: a temporary folder
                            renamed when complete), the latest ``keep_checkpoints`` kept
       run.lock             held (``run_lock``) by the process writing into the folder
       incomplete_checkpoints/<step>/  step folders that could not be restored, moved aside by a
@@ -29,6 +30,7 @@ import sys
 from collections.abc import Callable
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 from tfdp_jax.files import write_json, write_text
@@ -150,12 +152,20 @@ def recorded_scene(out_dir: str) -> dict:
     return dict(_training_record(out_dir).get("scene") or {})
 
 
+_HOST_ARRAYS = ocp.type_handlers.create_type_handler_registry(
+    (np.ndarray, ocp.type_handlers.NumpyHandler(deepcopy_host_arrays=False)))
+"""The checkpoints' one type of leaf, host arrays, without orbax's defensive copy before a write:
+the packed buffers are this module's own and nothing changes them while a (synchronous) save
+writes them, so the copy would only add the state's size to a save's memory."""
+
+
 def checkpoint_manager(out_dir: str, config: TrainConfig) -> ocp.CheckpointManager:
-    """Saves on request (the loop decides when), keeps the latest ``keep_checkpoints``."""
+    """Saves on request (the loop decides when), keeps the latest ``keep_checkpoints``; its items
+    are the packed states of ``save_state``."""
     options = ocp.CheckpointManagerOptions(max_to_keep=config.keep_checkpoints,
                                            enable_async_checkpointing=False)
-    return ocp.CheckpointManager(os.path.abspath(os.path.join(out_dir, CHECKPOINTS)),
-                                 options=options)
+    return ocp.CheckpointManager(os.path.abspath(os.path.join(out_dir, CHECKPOINTS)), options=options,
+                                 item_handlers=ocp.PyTreeCheckpointHandler(type_handler_registry=_HOST_ARRAYS))
 
 
 def refuse_existing_run(out_dir: str, config: TrainConfig) -> None:
@@ -167,15 +177,27 @@ def refuse_existing_run(out_dir: str, config: TrainConfig) -> None:
                              "resume it, or train into another folder")
 
 
+CHUNK_BYTES = 64 << 20
+"""The size of the chunks a packed buffer is stored in (its length padded to whole chunks:
+``packing.padded_length``). orbax's default stores a buffer of up to its data file size (2 GB) as
+one chunk, which one thread compresses and decompresses, and a longer one in chunks that divide
+its length, however small; in 64 MiB chunks a 2 GB buffer saved about twice and restored about four
+times as fast on a 2-core CPU, with less memory (``benchmarks/RESULTS.md``, "Checkpoints")."""
+
+
 def save_state(manager: ocp.CheckpointManager, state: TrainState) -> None:
-    """Saves an (unreplicated) TrainState under its step, packed (``packing.pack``)."""
-    manager.save(int(state.step), args=ocp.args.StandardSave(pack(state)), force=True)
+    """Saves an (unreplicated) TrainState under its step, packed (``packing.pack``) and stored in
+    chunks of ``CHUNK_BYTES``."""
+    packed = pack(state, CHUNK_BYTES)
+    chunked = jax.tree.map(lambda _: ocp.SaveArgs(chunk_byte_size=CHUNK_BYTES), packed)
+    manager.save(int(state.step), args=ocp.args.PyTreeSave(packed, save_args=chunked), force=True)
     manager.wait_until_finished()
 
 
 def restore_state(manager: ocp.CheckpointManager, like: TrainState, step: int | None = None) -> TrainState:
     """The TrainState at ``step`` (default the latest), with the structure of ``like`` (arrays
-    or ``jax.ShapeDtypeStruct`` leaves).
+    or ``jax.ShapeDtypeStruct`` leaves): read into host memory, then put on the default device in
+    one transfer (so the device holds the state once).
 
     Raises:
       FileNotFoundError: no checkpoint.
@@ -184,7 +206,9 @@ def restore_state(manager: ocp.CheckpointManager, like: TrainState, step: int | 
     step = manager.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"{manager.directory}: no checkpoint to restore")
-    packed = manager.restore(step, args=ocp.args.StandardRestore(packed_shapes(like)))
+    shapes = packed_shapes(like, CHUNK_BYTES)
+    on_host = jax.tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), shapes)
+    packed = manager.restore(step, args=ocp.args.PyTreeRestore(shapes, restore_args=on_host))
     return unpack(packed, like)
 
 
