@@ -54,8 +54,11 @@ def _trained_like(state, seed: int = 0):
     """``state`` with each floating-point leaf drawn from N(0, 0.02^2) (on the host: a compiled
     draw per leaf takes minutes to compile), the others kept."""
     rng = np.random.default_rng(seed)
-    return jax.tree.map(lambda x: jax.device_put((0.02 * rng.standard_normal(x.shape, np.float32)).astype(x.dtype))
-                        if jnp.issubdtype(x.dtype, jnp.floating) else x, state)
+    def draw(x):
+        if not jnp.issubdtype(x.dtype, jnp.floating):
+            return x
+        return jax.device_put((0.02 * rng.standard_normal(x.shape, np.float32)).astype(x.dtype))
+    return jax.tree.map(draw, state)
 
 
 def bench(preset: str, variant: str, rounds: int) -> dict:

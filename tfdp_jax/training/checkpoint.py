@@ -164,8 +164,9 @@ def checkpoint_manager(out_dir: str, config: TrainConfig) -> ocp.CheckpointManag
     are the packed states of ``save_state``."""
     options = ocp.CheckpointManagerOptions(max_to_keep=config.keep_checkpoints,
                                            enable_async_checkpointing=False)
+    handler = ocp.PyTreeCheckpointHandler(type_handler_registry=_HOST_ARRAYS)
     return ocp.CheckpointManager(os.path.abspath(os.path.join(out_dir, CHECKPOINTS)), options=options,
-                                 item_handlers=ocp.PyTreeCheckpointHandler(type_handler_registry=_HOST_ARRAYS))
+                                 item_handlers=handler)
 
 
 def refuse_existing_run(out_dir: str, config: TrainConfig) -> None:

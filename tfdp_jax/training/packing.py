@@ -4,7 +4,8 @@ orbax writes each array of a pytree as its own tensorstore entry, at a fixed cos
 a TrainState holds params, EMA params and AdamW's two moments, four copies of every network
 leaf, so even the smoke networks' state is about 1600 arrays (15 MB), and the cost per array
 dominates a save (``benchmarks/RESULTS.md``, "Checkpoints"). Packed, the same state is three
-buffers (float32, int32, uint32) and their size lists. For leaves x_1 .. x_L (tree-flatten order) the buffer of dtype d is
+buffers (float32, int32, uint32) and their size lists. For leaves x_1 .. x_L (tree-flatten order)
+the buffer of dtype d is
 
     buffer_d = concat(ravel(x_i) for i with dtype(x_i) = d)        (d = float32, int32, ...)
 
