@@ -75,7 +75,13 @@ class TrainConfig:
         return cls(**json.loads(text))
 
 
-PAPER = TrainConfig(epochs=150.0)
+PAPER_NETWORKS_KEPT = 1
+"""Checkpoints kept by the presets of the paper's networks: their state (params, EMA, AdamW's two
+moments) is 7.6 GB for tfdp, so the default three would take 23 GB a run, and four runs side by
+side (``experiments/replicate_gpu.sh``) would fill a 64 GB disk. One is enough to resume: orbax
+deletes the older step only once the newer one is complete."""
+
+PAPER = TrainConfig(epochs=150.0, keep_checkpoints=PAPER_NETWORKS_KEPT)
 """The paper's optimisation: AdamW 1e-4 at batch 32 for 150 epochs of its demonstrations (the
 paper's checkpoint; about 17,900 steps for 30 keyboard demonstrations)."""
 
@@ -88,7 +94,8 @@ QUICK = TrainConfig(batch_size=8, num_steps=3000, warmup_steps=100, learning_rat
 are in ``benchmarks/RESULTS.md``, how its length and learning rate were chosen in
 ``experiments/RESULTS.md``)."""
 
-GPU = TrainConfig(batch_size=256, learning_rate=3e-4, epochs=200.0, log_every=50)
+GPU = TrainConfig(batch_size=256, learning_rate=3e-4, epochs=200.0, log_every=50,
+                  keep_checkpoints=PAPER_NETWORKS_KEPT)
 """200 epochs at batch 256 and 3e-4 (the paper's 500 warm-up steps, cosine decay; the paper trains
 150 epochs) for the paper's networks on one GPU: with the 'gpu' policy preset, the recipe measured
 to solve the keyboard task (success and training time: ``experiments/RESULTS.md``)."""
