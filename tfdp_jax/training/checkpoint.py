@@ -161,10 +161,12 @@ writes them, so the copy would only add the state's size to a save's memory."""
 
 def checkpoint_manager(out_dir: str, config: TrainConfig) -> ocp.CheckpointManager:
     """Saves on request (the loop decides when), keeps the latest ``keep_checkpoints``; its items
-    are the packed states of ``save_state``."""
+    are the packed states of ``save_state``, uncompressed (zstd shrinks trained weights by about
+    8 % and makes a save about four times and a restore about three times as slow:
+    ``benchmarks/RESULTS.md``, "Checkpoints")."""
     options = ocp.CheckpointManagerOptions(max_to_keep=config.keep_checkpoints,
                                            enable_async_checkpointing=False)
-    handler = ocp.PyTreeCheckpointHandler(type_handler_registry=_HOST_ARRAYS)
+    handler = ocp.PyTreeCheckpointHandler(type_handler_registry=_HOST_ARRAYS, use_compression=False)
     return ocp.CheckpointManager(os.path.abspath(os.path.join(out_dir, CHECKPOINTS)), options=options,
                                  item_handlers=handler)
 
@@ -181,9 +183,10 @@ def refuse_existing_run(out_dir: str, config: TrainConfig) -> None:
 CHUNK_BYTES = 64 << 20
 """The size of the chunks a packed buffer is stored in (its length padded to whole chunks:
 ``packing.padded_length``). orbax's default stores a buffer of up to its data file size (2 GB) as
-one chunk, which one thread compresses and decompresses, and a longer one in chunks that divide
-its length, however small; in 64 MiB chunks a 2 GB buffer saved about twice and restored about four
-times as fast on a 2-core CPU, with less memory (``benchmarks/RESULTS.md``, "Checkpoints")."""
+one chunk, which one thread compresses (zstd) and decompresses, and a longer one in chunks that
+divide its length, however small; in 64 MiB chunks a 2 GB buffer saved about twice and restored
+about four times as fast on a 2-core CPU, with less memory, still compressed
+(``benchmarks/RESULTS.md``, "Checkpoints")."""
 
 
 def save_state(manager: ocp.CheckpointManager, state: TrainState) -> None:
