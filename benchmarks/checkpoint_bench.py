@@ -28,17 +28,16 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from benchmarks.infer_bench import workspace_normalizer
 from benchmarks.timing import report, run_meta, save_rows
-from tfdp_jax.policy import Normalizer, Policy
+from tfdp_jax.policy import Policy
 from tfdp_jax.presets import PRESETS
 from tfdp_jax.training import TrainConfig, checkpoint_manager, create_train_state, restore_state, save_state
 
 
 def _policy(preset: str, variant: str) -> Policy:
-    low, high = np.zeros(4, np.float32), np.ones(4, np.float32)
-    normalizer = Normalizer(action_low=low, action_high=high, ee_pos_low=low[:3], ee_pos_high=high[:3])
     config = dataclasses.replace(PRESETS[preset].policy, variant=variant)
-    return Policy(normalizer=normalizer, config=config, action_dim=4)
+    return Policy(normalizer=workspace_normalizer(), config=config, action_dim=4)
 
 
 def _best(call, rounds: int) -> float:

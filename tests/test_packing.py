@@ -64,14 +64,15 @@ def test_each_dtype_is_one_buffer_of_its_leaves_in_flatten_order():
 def test_a_buffer_longer_than_one_chunk_ends_in_zeros_up_to_whole_chunks():
     tree = _tree(np.random.default_rng(3))
     packed = pack(tree, chunk_bytes=16)  # chunks of 4 float32, 4 int32 or uint32, 8 bfloat16
-    plain = pack(tree)
-    # 17 float32 values > 4: padded to 20 with zeros; the others fit one chunk and are left alone
-    np.testing.assert_array_equal(packed["float32"]["values"],
-                                  np.concatenate([plain["float32"]["values"], np.zeros(3, np.float32)]))
-    for name in ("int32", "uint32", "bfloat16"):
-        np.testing.assert_array_equal(packed[name]["values"], plain[name]["values"])
-    for name in packed:
-        np.testing.assert_array_equal(packed[name]["sizes"], plain[name]["sizes"])
+    p = tree.params
+    # by hand: 17 float32 values > 4, padded to 20 with zeros; the others fit one chunk, unpadded
+    np.testing.assert_array_equal(packed["float32"]["values"], np.concatenate(
+        [np.ravel(p["bias"]), np.ravel(p["dense"]), [tree.scale], np.zeros(3, np.float32)]))
+    np.testing.assert_array_equal(packed["float32"]["sizes"], [4, 12, 1])
+    np.testing.assert_array_equal(packed["int32"]["values"], [3, 7])
+    np.testing.assert_array_equal(packed["uint32"]["values"], [11, 4_000_000_000])
+    np.testing.assert_array_equal(np.asarray(packed["bfloat16"]["values"], np.float32),
+                                  np.asarray(p["half"], np.float32))
     shapes = packed_shapes(jax.eval_shape(lambda: tree), chunk_bytes=16)
     assert jax.tree.map(lambda s: (s.shape, s.dtype), shapes) == jax.tree.map(
         lambda a: (a.shape, a.dtype), packed)

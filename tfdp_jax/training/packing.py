@@ -71,8 +71,9 @@ def pack(tree, chunk_bytes: int | None = None) -> dict[str, dict[str, np.ndarray
     packed = {}
     for name, indices in _groups(leaves).items():
         sizes = _sizes(leaves, indices)
-        values = np.zeros(padded_length(sum(sizes), name, chunk_bytes), np.dtype(name))
-        np.concatenate([leaves[i].ravel() for i in indices], out=values[:sum(sizes)])
+        total = sum(sizes)
+        values = np.zeros(padded_length(total, name, chunk_bytes), np.dtype(name))
+        np.concatenate([leaves[i].ravel() for i in indices], out=values[:total])
         packed[name] = {"values": values, "sizes": np.array(sizes, np.int32)}
     return packed
 
