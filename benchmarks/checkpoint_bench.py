@@ -11,9 +11,12 @@ to almost nothing), and times, into a fresh temporary folder:
             its own tensorstore array, copied before it is written: the format before
             ``tfdp_jax.training.packing``);
   packed    ``save_state`` / ``restore_state`` (one buffer and one size list per dtype, in chunks
-            of ``checkpoint.CHUNK_BYTES``, not copied; restored on the host).
-Each save waits until the checkpoint is on disk; each time is the best of ``--rounds`` (each
-round its own step). Runs unchanged on CPU and GPU.
+            of ``checkpoint.CHUNK_BYTES``, not copied; restored on the host);
+  async     the training loop's save: ``save_state`` into an asynchronous manager, timed until it
+            returns (the state copied into host memory, the write started), which is what a
+            training step waits for; the write is then waited for before the next round.
+Each other save waits until the checkpoint is on disk; each time is the best of ``--rounds``
+(each round its own step). Runs unchanged on CPU and GPU.
 """
 
 from __future__ import annotations
@@ -82,6 +85,17 @@ def bench(preset: str, variant: str, rounds: int) -> dict:
         manager = checkpoint_manager(folder, config)
         row["packed_save_s"] = _best(lambda i: save_state(manager, state.replace(step=state.step + i)), rounds)
         row["packed_restore_s"] = _best(lambda i: restore_state(manager, like, step=i), rounds)
+
+    with tempfile.TemporaryDirectory() as folder:
+        manager = checkpoint_manager(folder, config, asynchronous=True)
+        blocking = []
+        for i in range(rounds):
+            start = time.perf_counter()
+            save_state(manager, state.replace(step=state.step + i), wait=False)
+            blocking.append(time.perf_counter() - start)
+            manager.wait_until_finished()
+        manager.close()
+        row["async_blocking_s"] = min(blocking)
     row["save_speedup"] = row["per_leaf_save_s"] / row["packed_save_s"]
     row["restore_speedup"] = row["per_leaf_restore_s"] / row["packed_restore_s"]
     return row
@@ -99,10 +113,12 @@ def main(argv=None) -> None:
         rows.append(bench(preset, args.variant, args.rounds))
         print(rows[-1], flush=True)
         save_rows(meta, rows, args.json)
-    header = "| preset | leaves | MB | save per leaf / packed (s) | restore per leaf / packed (s) |"
-    lines = [header, "|---|---:|---:|---:|---:|"] + [
+    header = ("| preset | leaves | MB | save per leaf / packed (s) | async save blocks (s) "
+              "| restore per leaf / packed (s) |")
+    lines = [header, "|---|---:|---:|---:|---:|---:|"] + [
         f"| {r['preset']} {r['variant']} | {r['leaves']} | {r['MB']:.1f} | "
         f"{r['per_leaf_save_s']:.2f} / {r['packed_save_s']:.2f} ({r['save_speedup']:.0f}x) | "
+        f"{r['async_blocking_s']:.2f} | "
         f"{r['per_leaf_restore_s']:.2f} / {r['packed_restore_s']:.2f} ({r['restore_speedup']:.0f}x) |"
         for r in rows]
     report("\n".join(lines), meta, rows, args.json)

@@ -11,6 +11,7 @@ import errno
 import fcntl
 import json
 import os
+import resource
 import shutil
 import signal
 import types
@@ -363,13 +364,13 @@ def test_ctrl_c_during_a_checkpoint_save_keeps_that_step_once(dataset, tmp_path,
     returned): the run stops with step 3 saved, each step reported once, and resumes at step 4."""
     real_save = loop.save_state
 
-    def interrupted_save(manager, state):
+    def interrupted_save(manager, state, wait=True):
         if int(state.step) == 3 and not interrupted_save.done:
             interrupted_save.done = True
             if written:
-                real_save(manager, state)
+                real_save(manager, state, wait)
             raise KeyboardInterrupt
-        real_save(manager, state)
+        real_save(manager, state, wait)
 
     interrupted_save.done = False
     monkeypatch.setattr(loop, "save_state", interrupted_save)
@@ -473,11 +474,11 @@ def test_a_full_disk_stops_training_naming_the_step_and_keeps_the_last_checkpoin
 
     saves = []
 
-    def save_until_full(manager, state):
+    def save_until_full(manager, state, wait=True):
         if saves:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         saves.append(int(state.step))
-        save_state(manager, state)
+        save_state(manager, state, wait)
 
     save_state = loop.save_state
     monkeypatch.setattr(loop, "save_state", save_until_full)
@@ -487,6 +488,27 @@ def test_a_full_disk_stops_training_naming_the_step_and_keeps_the_last_checkpoin
                        r"checkpoint is step 3"):
         train_loop(POLICY, dataset, out, SHORT_RUN)
     assert saves == [3] and checkpoint_manager(out, SHORT_RUN).latest_step() == 3
+
+
+# orbax leaves a callback for the failed write's closed event loop, which Python reports at exit
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_write_that_fails_in_the_background_stops_training_naming_its_step(dataset, tmp_path):
+    """A real failed write, not a stand-in: the process's files are limited to 64 KiB
+    (RLIMIT_FSIZE; the OS then refuses a write as it does on a full disk), so orbax's background
+    write of step 3's checkpoint fails inside TensorStore. The run stops at the next save with
+    the step that was lost and the OS's reason, and no checkpoint is counted."""
+    out = str(tmp_path / "run")
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)
+    handler = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # else the signal ends the process
+    resource.setrlimit(resource.RLIMIT_FSIZE, (64 << 10, limit[1]))
+    try:
+        with pytest.raises(CheckpointWriteError, match=r"could not write the checkpoint of step 3 "
+                           r"into .*\(File too large\); training stopped, no checkpoint is complete"):
+            train_loop(POLICY, dataset, out, SHORT_RUN)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, limit)
+        signal.signal(signal.SIGXFSZ, handler)
+    assert checkpoint_manager(out, SHORT_RUN).latest_step() is None
 
 
 def test_an_unwritable_out_fails_before_any_work(tmp_path, monkeypatch, capsys):

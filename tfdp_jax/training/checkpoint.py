@@ -155,17 +155,24 @@ def recorded_scene(out_dir: str) -> dict:
 _HOST_ARRAYS = ocp.type_handlers.create_type_handler_registry(
     (np.ndarray, ocp.type_handlers.NumpyHandler(deepcopy_host_arrays=False)))
 """The checkpoints' one type of leaf, host arrays, without orbax's defensive copy before a write:
-the packed buffers are this module's own and nothing changes them while a (synchronous) save
-writes them, so the copy would only add the state's size to a save's memory."""
+the packed buffers are this module's own, a fresh one for each save, and nothing changes them
+while a save (in the background too) writes them, so the copy would only add the state's size
+to a save's memory."""
 
 
-def checkpoint_manager(out_dir: str, config: TrainConfig) -> ocp.CheckpointManager:
+def checkpoint_manager(out_dir: str, config: TrainConfig,
+                       asynchronous: bool = False) -> ocp.CheckpointManager:
     """Saves on request (the loop decides when), keeps the latest ``keep_checkpoints``; its items
     are the packed states of ``save_state``, uncompressed (zstd shrinks trained weights by about
     8 % and makes a save about four times and a restore about three times as slow:
-    ``benchmarks/RESULTS.md``, "Checkpoints")."""
+    ``benchmarks/RESULTS.md``, "Checkpoints").
+
+    ``asynchronous``: a save returns once its buffers are in host memory and orbax writes the files
+    in background threads; the next save, ``wait_until_finished`` and ``close`` wait for it, and
+    ``latest_step`` counts it at once (and forgets it again if its write fails). The older step
+    a save replaces is deleted only once the new one is complete."""
     options = ocp.CheckpointManagerOptions(max_to_keep=config.keep_checkpoints,
-                                           enable_async_checkpointing=False)
+                                           enable_async_checkpointing=asynchronous)
     handler = ocp.PyTreeCheckpointHandler(type_handler_registry=_HOST_ARRAYS, use_compression=False)
     return ocp.CheckpointManager(os.path.abspath(os.path.join(out_dir, CHECKPOINTS)), options=options,
                                  item_handlers=handler)
@@ -189,13 +196,16 @@ about four times as fast on a 2-core CPU, with less memory, still compressed
 (``benchmarks/RESULTS.md``, "Checkpoints")."""
 
 
-def save_state(manager: ocp.CheckpointManager, state: TrainState) -> None:
-    """Saves an (unreplicated) TrainState under its step, packed (``packing.pack``) and stored in
-    chunks of ``CHUNK_BYTES``."""
+def save_state(manager: ocp.CheckpointManager, state: TrainState, wait: bool = True) -> None:
+    """Saves an (unreplicated) TrainState under its step, packed (``packing.pack``: copied into
+    host memory, so the device's state may change as soon as this returns) and stored in chunks
+    of ``CHUNK_BYTES``. With ``wait`` False and an asynchronous manager it returns while the files
+    are written (``manager.wait_until_finished()`` completes them and raises a write's error)."""
     packed = pack(state, CHUNK_BYTES)
     chunked = jax.tree.map(lambda _: ocp.SaveArgs(chunk_byte_size=CHUNK_BYTES), packed)
     manager.save(int(state.step), args=ocp.args.PyTreeSave(packed, save_args=chunked), force=True)
-    manager.wait_until_finished()
+    if wait:
+        manager.wait_until_finished()
 
 
 def restore_state(manager: ocp.CheckpointManager, like: TrainState, step: int | None = None) -> TrainState:

@@ -9,6 +9,12 @@ checked; a non-finite one stops the run with its step number BEFORE the state th
 can be checkpointed (and parameters are checked before each save), so the last checkpoint on
 disk is always a good one.
 
+Checkpoints are written in the background (orbax's asynchronous save): a save blocks only while
+the state is copied into host memory (``checkpoint.save_state``), and the steps after it run
+while its files are written. Each save first waits for the one before it, and the last step's
+checkpoint, an interrupt's and the loop's exit on any error wait for the write in flight, so
+``train`` never returns with a checkpoint half-written.
+
 A Ctrl-C (SIGINT, also ``timeout -s INT``) checkpoints the finished steps and stops. One that
 arrives while a step is being dispatched is held until the step has returned: the step donates
 the state's buffers, so an interrupt between the donation and the new state's assignment would
@@ -19,6 +25,8 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
+import re
 import signal
 import sys
 import threading
@@ -51,11 +59,24 @@ class NonFiniteLossError(RuntimeError):
 class CheckpointWriteError(RuntimeError):
     """A checkpoint could not be written (disk full, folder made read-only, ...)."""
 
-    def __init__(self, step: int, out_dir: str, error: OSError, last_checkpoint: int | None):
+    def __init__(self, step: int, out_dir: str, error: Exception, last_checkpoint: int | None):
         self.step, self.last_checkpoint = step, last_checkpoint
+        kept = ("no checkpoint is complete" if last_checkpoint is None
+                else f"the last complete checkpoint is step {last_checkpoint}")
         super().__init__(f"could not write the checkpoint of step {step} into {out_dir} "
-                         f"({error.strerror or error}); training stopped, the last complete "
-                         f"checkpoint is step {last_checkpoint}")
+                         f"({_write_failure(error)}); training stopped, {kept}")
+
+
+def _write_failure(error: Exception) -> str:
+    """What failed, in a few words: an OSError's strerror, or the OS error that orbax's storage
+    layer (TensorStore) reports inside a ValueError's message (``[os_error_code='28']`` is
+    "No space left on device"), else the message's first line."""
+    if isinstance(error, OSError) and error.strerror:
+        return error.strerror
+    code = re.search(r"os_error_code='(\d+)'", str(error))
+    if code:
+        return os.strerror(int(code.group(1)))
+    return (str(error).splitlines() or [type(error).__name__])[0][:200]
 
 
 @jax.jit
@@ -158,7 +179,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     devices = list(jax.local_devices() if devices is None else devices)
     config = config.for_frames(dataset.num_frames)
     policy = Policy.for_dataset(policy_config, dataset)
-    manager = checkpoint_manager(out_dir, config)
+    manager = checkpoint_manager(out_dir, config, asynchronous=True)
     resuming = resume and manager.latest_step() is not None
     if resuming:
         policy = _saved_policy(out_dir, policy, config)
@@ -181,16 +202,32 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
     finished = first_step  # the last step whose new state the loop holds
     snapshot_steps = set(snapshot_steps)
 
-    def checkpoint(done: int) -> None:
-        if manager.latest_step() == done:  # saved already, by a save an interrupt then cut short
-            return
-        state = _unreplicate(replicated)
-        if not _all_finite(state.params):
-            raise NonFiniteLossError(done, "a parameter is not finite", manager.latest_step())
+    writing = None  # the step whose checkpoint is being written in the background, if any
+
+    def finish_writing() -> None:
+        """Waits for the background write (also one an interrupt left untracked)."""
+        nonlocal writing
+        step, writing = writing, None
         try:
-            save_state(manager, state)
-        except OSError as error:
-            raise CheckpointWriteError(done, out_dir, error, manager.latest_step()) from error
+            manager.wait_until_finished()
+        except Exception as error:  # orbax re-raises the write's error; the step it failed is gone
+            raise CheckpointWriteError(finished if step is None else step, out_dir, error,
+                                       manager.latest_step()) from error
+
+    def checkpoint(done: int, wait: bool) -> None:
+        nonlocal writing
+        if manager.latest_step() != done:  # else saved already, by a save an interrupt cut short
+            finish_writing()
+            state = _unreplicate(replicated)
+            if not _all_finite(state.params):
+                raise NonFiniteLossError(done, "a parameter is not finite", manager.latest_step())
+            try:
+                save_state(manager, state, wait=False)
+            except Exception as error:
+                raise CheckpointWriteError(done, out_dir, error, manager.latest_step()) from error
+            writing = done
+        if wait:
+            finish_writing()
 
     def log_block(done: int, save: bool) -> None:
         nonlocal pending, last_report
@@ -206,7 +243,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         now = time.perf_counter()
         rate = len(losses) / max(now - last_report, 1e-9)
         if save:
-            checkpoint(done)
+            checkpoint(done, wait=done == config.num_steps)
         last = block[-1]
         record = {"step": done, "loss": float(losses.mean()),
                   "grad_norm": float(last["grad_norm"][0]),
@@ -233,7 +270,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
                     paused = time.perf_counter()
                     on_snapshot(done, policy, _unreplicate(replicated))
                     if save:
-                        checkpoint(done)
+                        checkpoint(done, wait=done == config.num_steps)
                     last_report += time.perf_counter() - paused
     except KeyboardInterrupt:  # save what is finished, then stop as asked
         done = finished
@@ -245,10 +282,16 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
                 f"a second interrupt stopped step {done + 1} before its state returned: "
                 + (f"the run stays at its last checkpoint (step {last})" if last is not None
                    else "no checkpoint was written yet, nothing is saved"))
+        finish_writing()
         manager.reload()  # a save the interrupt cut short may have written its step
         if pending:
             log_block(done, save=intact)
         elif intact and done > first_step and manager.latest_step() != done:
-            checkpoint(done)  # interrupted in a snapshot's callback, before its checkpoint
+            checkpoint(done, wait=True)  # interrupted in a snapshot's callback, before its checkpoint
+        finish_writing()
+        raise
+    except BaseException:  # another error stops the run: complete the write in flight, keep the error
+        with contextlib.suppress(Exception):
+            manager.wait_until_finished()
         raise
     return policy, _unreplicate(replicated), {k: np.asarray(v) for k, v in history.items()}
