@@ -1,7 +1,7 @@
 """Checkpoint save and restore of a TrainState: orbax's one array per leaf vs packed leaves.
 
     python -m benchmarks.checkpoint_bench [--presets smoke quick] [--variant tfdp] [--rounds 3]
-        [--json FILE]
+        [--no-per-leaf] [--json FILE]
 
 For each preset's policy networks it builds the TrainState (params, EMA params, AdamW's moments,
 step, key), its floating-point leaves drawn from N(0, 0.02^2) (a trained state's values, which
@@ -16,7 +16,8 @@ to almost nothing), and times, into a fresh temporary folder:
             returns (the state copied into host memory, the write started), which is what a
             training step waits for; the write is then waited for before the next round.
 Each other save waits until the checkpoint is on disk; each time is the best of ``--rounds``
-(each round its own step). Runs unchanged on CPU and GPU.
+(each round its own step). ``--no-per-leaf`` leaves out the first method (at the paper's size it
+takes minutes; the packed save is then the async save's baseline). Runs unchanged on CPU and GPU.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ def _trained_like(state, seed: int = 0):
     return jax.tree.map(draw, state)
 
 
-def bench(preset: str, variant: str, rounds: int) -> dict:
+def bench(preset: str, variant: str, rounds: int, per_leaf: bool = True) -> dict:
     config = TrainConfig(keep_checkpoints=rounds + 1)
     state = _trained_like(create_train_state(_policy(preset, variant), config))
     jax.block_until_ready(state)
@@ -72,14 +73,16 @@ def bench(preset: str, variant: str, rounds: int) -> dict:
     row = {"preset": preset, "variant": variant, "leaves": len(leaves),
            "MB": sum(leaf.nbytes for leaf in leaves) / 1e6}
 
-    with tempfile.TemporaryDirectory() as folder:
-        manager = ocp.CheckpointManager(folder, options=ocp.CheckpointManagerOptions(
-            max_to_keep=rounds + 1, enable_async_checkpointing=False))
-        row["per_leaf_save_s"] = _best(lambda i: manager.save(
-            i, args=ocp.args.StandardSave(state), force=True) or manager.wait_until_finished(), rounds)
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
-        row["per_leaf_restore_s"] = _best(lambda i: manager.restore(
-            i, args=ocp.args.StandardRestore(abstract)), rounds)
+    if per_leaf:
+        with tempfile.TemporaryDirectory() as folder:
+            manager = ocp.CheckpointManager(folder, options=ocp.CheckpointManagerOptions(
+                max_to_keep=rounds + 1, enable_async_checkpointing=False))
+            row["per_leaf_save_s"] = _best(lambda i: manager.save(
+                i, args=ocp.args.StandardSave(state), force=True) or manager.wait_until_finished(),
+                rounds)
+            abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+            row["per_leaf_restore_s"] = _best(lambda i: manager.restore(
+                i, args=ocp.args.StandardRestore(abstract)), rounds)
 
     with tempfile.TemporaryDirectory() as folder:
         manager = checkpoint_manager(folder, config)
@@ -96,9 +99,18 @@ def bench(preset: str, variant: str, rounds: int) -> dict:
             manager.wait_until_finished()
         manager.close()
         row["async_blocking_s"] = min(blocking)
-    row["save_speedup"] = row["per_leaf_save_s"] / row["packed_save_s"]
-    row["restore_speedup"] = row["per_leaf_restore_s"] / row["packed_restore_s"]
+    if per_leaf:
+        row["save_speedup"] = row["per_leaf_save_s"] / row["packed_save_s"]
+        row["restore_speedup"] = row["per_leaf_restore_s"] / row["packed_restore_s"]
     return row
+
+
+def _pair(row: dict, kind: str) -> str:
+    """'per leaf / packed (speed-up)' seconds of a save or restore, or '- / packed'."""
+    packed = row[f"packed_{kind}_s"]
+    if f"per_leaf_{kind}_s" not in row:
+        return f"- / {packed:.2f}"
+    return f"{row[f'per_leaf_{kind}_s']:.2f} / {packed:.2f} ({row[f'{kind}_speedup']:.0f}x)"
 
 
 def main(argv=None) -> None:
@@ -106,21 +118,20 @@ def main(argv=None) -> None:
     parser.add_argument("--presets", nargs="+", default=["smoke", "quick"], choices=sorted(PRESETS))
     parser.add_argument("--variant", default="tfdp")
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--no-per-leaf", dest="per_leaf", action="store_false",
+                        help="leave out orbax's one array per leaf (minutes at the paper's size)")
     parser.add_argument("--json", default=None, help="also write the rows to this JSON file")
     args = parser.parse_args(argv)
     meta, rows = run_meta(command="checkpoint_bench", variant=args.variant), []
     for preset in args.presets:
-        rows.append(bench(preset, args.variant, args.rounds))
+        rows.append(bench(preset, args.variant, args.rounds, args.per_leaf))
         print(rows[-1], flush=True)
         save_rows(meta, rows, args.json)
     header = ("| preset | leaves | MB | save per leaf / packed (s) | async save blocks (s) "
               "| restore per leaf / packed (s) |")
     lines = [header, "|---|---:|---:|---:|---:|---:|"] + [
-        f"| {r['preset']} {r['variant']} | {r['leaves']} | {r['MB']:.1f} | "
-        f"{r['per_leaf_save_s']:.2f} / {r['packed_save_s']:.2f} ({r['save_speedup']:.0f}x) | "
-        f"{r['async_blocking_s']:.2f} | "
-        f"{r['per_leaf_restore_s']:.2f} / {r['packed_restore_s']:.2f} ({r['restore_speedup']:.0f}x) |"
-        for r in rows]
+        f"| {r['preset']} {r['variant']} | {r['leaves']} | {r['MB']:.1f} | {_pair(r, 'save')} | "
+        f"{r['async_blocking_s']:.2f} | {_pair(r, 'restore')} |" for r in rows]
     report("\n".join(lines), meta, rows, args.json)
 
 
