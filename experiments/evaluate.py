@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import os
 import sys
+import threading
 import time
 from typing import Callable, Sequence
 
@@ -69,6 +70,28 @@ def with_action_steps(policy, n_action_steps: int | None):
                                                      horizon=config.prediction_horizon))
 
 
+class InBackground:
+    """``fn()`` run in a daemon thread (one that never holds up the interpreter's exit, after a
+    Ctrl-C say); ``result()`` waits for it and returns its value or raises its exception."""
+
+    def __init__(self, fn: Callable[[], object]):
+        self._value, self._error = None, None
+        self._thread = threading.Thread(target=self._run, args=(fn,), daemon=True)
+        self._thread.start()
+
+    def _run(self, fn) -> None:
+        try:
+            self._value = fn()
+        except BaseException as error:  # handed to the caller of result()
+            self._error = error
+
+    def result(self):
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+
 class PolicyEvaluator:
     """Closed-loop evaluation of one policy configuration on fixed seeds, compiled once.
 
@@ -94,13 +117,26 @@ class PolicyEvaluator:
         self.sampler_rng_seed, self.video, self.show_bar = sampler_rng_seed, video, show_bar
         self.reset_keys = reset_keys
         self.report = progress or (lambda message: None)
-        self._compiled = None
+        self._compiled = self._ahead = None
         self._bar, self._done, self._clock = None, [0], [time.perf_counter()]
 
-    def _compile(self, runner):
+    def compile_ahead(self, params) -> None:
+        """Starts compiling the rollout for the shapes of ``params`` in a background thread,
+        which the first call then waits for (its errors are raised there): what an accelerator's
+        host compiles while its device trains."""
+        import jax
+
+        from tfdp_jax.policy import Runner
+
+        if self._compiled is None and self._ahead is None:
+            shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
+                x.shape, x.dtype, weak_type=getattr(x, "weak_type", False)), params)
+            self._ahead = InBackground(lambda: self._compile(Runner(self.policy, shapes), " beside training"))
+
+    def _compile(self, runner, beside: str = ""):
         from tfdp_jax.eval import compile_evaluation
 
-        self.report("evaluation compiling")
+        self.report("evaluation compiling" + beside)
 
         def on_steps(steps):
             self._done[0] += int(steps)
@@ -118,7 +154,7 @@ class PolicyEvaluator:
 
         runner = Runner(self.policy, params)
         if self._compiled is None:
-            self._compiled = self._compile(runner)
+            self._compiled = self._ahead.result() if self._ahead is not None else self._compile(runner)
         self.report("evaluation running")
         self._bar = ProgressBar(len(self.seeds) * self.env.max_steps)
         self._done[0], self._clock[0] = 0, time.perf_counter()

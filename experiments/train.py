@@ -217,13 +217,22 @@ class EvalOptions:
     out: str | None = None
 
 
+def compile_beside_training() -> bool:
+    """Whether the evaluation compiles in a background thread while training runs: on an
+    accelerator, whose host has cores to spare for XLA's compiler while the device trains (the
+    evaluation's compile took 108 s after training on one H200); not on a CPU, where both would
+    share the same cores."""
+    return jax.default_backend() != "cpu"
+
+
 def run_training(policy_config, config, out: str, data_dir: str, *, resume: bool = False,
                  devices: int | None = None, evaluation=None, snapshot_epochs: Sequence[float] = ()):
     """Loads ``data_dir``, trains ``policy_config`` with ``config`` into the run folder ``out`` on
     the first ``devices`` local devices (None: all); returns (policy, state, history, out).
 
     ``evaluation``, if given, is called as ``evaluation(epochs, policy, state, out, final)`` at the
-    steps of ``snapshot_epochs`` and after the last step.
+    steps of ``snapshot_epochs`` and after the last step; one with a ``start(policy, state, out)``
+    method has it called before the first step where ``compile_beside_training()``.
     """
     if not resume:  # before anything is written into the folder
         refuse_existing_run(out, config)
@@ -255,6 +264,9 @@ def run_training(policy_config, config, out: str, data_dir: str, *, resume: bool
     def on_snapshot(step, policy, state):
         evaluation(snapshots[step], policy, state, out, step == config.num_steps)
 
+    start = getattr(evaluation, "start", None)
+    on_start = (lambda policy, state: start(policy, state, out)) if start and compile_beside_training() else None
+
     os.makedirs(out, exist_ok=True)
     meta = read_meta(data_dir)
     record_training_data(out, data_dir, meta.get("task"), scene_options(meta.get("task_config") or {}))
@@ -267,7 +279,8 @@ def run_training(policy_config, config, out: str, data_dir: str, *, resume: bool
         try:
             policy, state, history = train(policy_config, dataset, out, config, devices=devices,
                                            resume=resume, progress=progress,
-                                           snapshot_steps=snapshots, on_snapshot=on_snapshot)
+                                           snapshot_steps=snapshots, on_snapshot=on_snapshot,
+                                           on_start=on_start)
         finally:
             bar.close()
     return policy, state, history, out
@@ -381,26 +394,35 @@ class SnapshotEvaluation:
         self.task, self.options, self.resume = task, options, resume
         self.evaluator, self.curve, self.final = None, None, None
 
-    def __call__(self, epochs: float, policy, state, out: str, final: bool) -> None:
+    def start(self, policy, state, out: str) -> None:
+        """Starts compiling the evaluation beside the training that is about to begin
+        (``PolicyEvaluator.compile_ahead``)."""
+        self._evaluator(policy, out).compile_ahead(state.ema_params)
+
+    def _evaluator(self, policy, out: str):
         from experiments.evaluate import PolicyEvaluator, with_sampler
         from tfdp_jax.training import recorded_scene
 
-        options = self.options
         if self.evaluator is None:
-            policy = with_sampler(policy, options.sampler, options.sample_steps)
+            options = self.options
             # The bar reports from inside the compiled rollout, and a program with host callbacks
             # is never stored in JAX's compilation cache: without a terminal to show it, leave it
             # out, so that a resumed or repeated run reuses the compiled evaluation.
             self.evaluator = PolicyEvaluator(
-                policy, options.seeds, task=self.task, max_steps=options.max_steps,
-                scene=recorded_scene(out), show_bar=sys.stderr.isatty(),
+                with_sampler(policy, options.sampler, options.sample_steps), options.seeds,
+                task=self.task, max_steps=options.max_steps, scene=recorded_scene(out),
+                show_bar=sys.stderr.isatty(),
                 progress=lambda message: print(message, file=sys.stderr, flush=True))
+        return self.evaluator
+
+    def __call__(self, epochs: float, policy, state, out: str, final: bool) -> None:
+        options, evaluator = self.options, self._evaluator(policy, out)
         step = int(state.step)
         if self.curve is None:
             self.curve = _points_before(os.path.join(out, "curve.json"), step) if self.resume else []
         folder = (options.out or out) if final else os.path.join(out, "curve", f"epoch_{epochs:g}")
-        results = self.evaluator(state.ema_params, folder, checkpoint=out, checkpoint_step=step,
-                                 epochs=epochs)
+        results = evaluator(state.ema_params, folder, checkpoint=out, checkpoint_step=step,
+                            epochs=epochs)
         self.curve.append({"epochs": epochs, "step": step, "success_rate": results["success_rate"],
                            "failures": results["failures"], "results": results["files"]["results"]})
         write_json(os.path.join(out, "curve.json"), self.curve)

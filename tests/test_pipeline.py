@@ -9,6 +9,7 @@ rollout, which the persistent compilation cache then serves to whichever of the 
 
 import json
 import os
+import threading
 
 import numpy as np
 import pytest
@@ -22,22 +23,56 @@ EVAL_STEPS = 8
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
+    """The job as it runs on an accelerator: the evaluation compiled in a background thread while
+    training runs (``compile_beside_training``, off on a CPU; elsewhere in the suite the CLIs
+    compile it after training). ``events`` records, in order, when that compile began (and in
+    which thread) and when each training step returned."""
+    from experiments.evaluate import PolicyEvaluator
+    from tfdp_jax.training import loop
+
     root = tmp_path_factory.mktemp("smoke")
     args = train.parse_args(["--task", "keyboard", "--preset", "smoke", "--eval-max-steps", str(EVAL_STEPS),
                              "--data-root", str(root / "data"), "--out", str(root / "run")])
-    code, results = train.run(args)
-    return args, code, results, root
+    events, compile_rollout, make_train_step = [], PolicyEvaluator._compile, loop.make_train_step
+
+    def recorded_compile(self, runner, *args):
+        events.append(("compile", threading.current_thread() is threading.main_thread()))
+        return compile_rollout(self, runner, *args)
+
+    def recorded_steps(*args, **kwargs):
+        train_step = make_train_step(*args, **kwargs)
+
+        def step(*step_args):
+            returned = train_step(*step_args)
+            events.append(("step", None))
+            return returned
+        return step
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(train, "compile_beside_training", lambda: True)
+        patch.setattr(PolicyEvaluator, "_compile", recorded_compile)
+        patch.setattr(loop, "make_train_step", recorded_steps)
+        code, results = train.run(args)
+    return args, code, results, root, events
+
+
+def test_the_evaluation_compiled_beside_training(smoke_run):
+    *_, events = smoke_run
+    compiles = [i for i, (kind, _) in enumerate(events) if kind == "compile"]
+    assert [events[i][1] for i in compiles] == [False]  # once, and not in the main thread
+    assert compiles[0] < [kind for kind, _ in events].index("step")  # begun before step 1 returned
+    assert sum(kind == "step" for kind, _ in events) == SMOKE.num_steps
 
 
 def test_the_job_exits_cleanly_and_reports(smoke_run):
-    _, code, results, _ = smoke_run
+    _, code, results, *_ = smoke_run
     assert code == 0
     assert results is not None
     assert results["compile_seconds"] > 0 and results["run_seconds"] > 0
 
 
 def test_results_json_is_consistent_with_its_episodes(smoke_run):
-    args, _, results, root = smoke_run
+    args, _, results, root, _ = smoke_run
     with open(root / "run" / "results.json") as f:
         written = json.load(f)
     assert written["task"] == "keyboard" and written["variant"] == "tfdp"
@@ -63,7 +98,7 @@ def test_results_json_is_consistent_with_its_episodes(smoke_run):
 
 
 def test_training_ran_the_presets_steps_and_checkpointed(smoke_run):
-    _, _, results, root = smoke_run
+    _, _, results, root, _ = smoke_run
     assert results["checkpoint_step"] == SMOKE.num_steps
     with open(root / "run" / "metrics.jsonl") as f:
         records = [json.loads(line) for line in f]
@@ -76,7 +111,7 @@ def test_the_open_loop_diagnostic_reads_the_runs_recorded_demonstration_by_stage
     from experiments.open_loop import main as open_loop_main
     from tfdp_jax.eval import KEYBOARD_STAGES
 
-    _, _, _, root = smoke_run
+    _, _, _, root, _ = smoke_run
     with open(root / "run" / "training_data.json") as f:
         assert json.load(f)["data"] == os.path.abspath(root / "data" / "keyboard_32px_seed0")
     out = tmp_path / "open_loop.json"
@@ -90,7 +125,7 @@ def test_the_open_loop_diagnostic_reads_the_runs_recorded_demonstration_by_stage
 
 
 def test_demonstrations_are_collected_once_and_then_reused(smoke_run, monkeypatch):
-    args, _, _, root = smoke_run
+    args, _, _, root, _ = smoke_run
     data_dir = root / "data" / "keyboard_32px_seed0"
     with open(data_dir / "meta.json") as f:
         assert json.load(f)["succeeded"] >= train.SMOKE_EPISODES
@@ -128,7 +163,7 @@ def test_the_recorded_reset_key_reproduces_the_demonstrations_scene(smoke_run):
     from experiments.evaluate import demo_reset_keys
     from tfdp_jax.sim import make_env
 
-    _, _, _, root = smoke_run
+    _, _, _, root, _ = smoke_run
     data_dir = str(root / "data" / "keyboard_32px_seed0")
     env = make_env("keyboard", image_size=32)
     observe = jax.jit(lambda key: env.observe(env.reset(key)))
@@ -143,7 +178,7 @@ def test_the_recorded_reset_key_reproduces_the_demonstrations_scene(smoke_run):
 def test_demo_reset_keys_reject_unknown_episodes_and_foreign_data(smoke_run, tmp_path):
     from experiments.evaluate import demo_reset_keys
 
-    _, _, _, root = smoke_run
+    _, _, _, root, _ = smoke_run
     data_dir = str(root / "data" / "keyboard_32px_seed0")
     with pytest.raises(ValueError, match=r"--eval-seeds index the demonstrations of .*: 0-0, got \[1\]"):
         demo_reset_keys(data_dir, [1])

@@ -141,10 +141,17 @@ def test_one_compiled_step_follows_the_learning_rate_and_ema_it_is_given(dataset
 def test_stop_and_resume_gives_the_uninterrupted_losses(dataset, uninterrupted, tmp_path):
     _, state_a, history_a = uninterrupted
     out = str(tmp_path / "run_b")
+    starts = []  # the step of the state each call's on_start saw
+
+    def on_start(policy, state):
+        starts.append(int(state.step))
+
     with pytest.raises(_Stop):
-        train(POLICY, dataset, out, SHORT_RUN, progress=_stop_at(3))
+        train(POLICY, dataset, out, SHORT_RUN, progress=_stop_at(3), on_start=on_start)
     assert checkpoint_manager(out, SHORT_RUN).latest_step() == 3
-    _, state_b, history_b = train(POLICY, dataset, out, SHORT_RUN, resume=True)
+    _, state_b, history_b = train(POLICY, dataset, out, SHORT_RUN, resume=True, on_start=on_start)
+    _, _, nothing_left = train(POLICY, dataset, out, SHORT_RUN, resume=True, on_start=on_start)
+    assert starts == [0, 3] and len(nothing_left["step"]) == 0  # none for a finished run
     np.testing.assert_array_equal(history_b["step"], [4, 5, 6])
     np.testing.assert_allclose(history_b["loss"], history_a["loss"][3:], rtol=1e-6)
     for a, b in zip(jax.tree.leaves(state_a.ema_params), jax.tree.leaves(state_b.ema_params)):

@@ -145,6 +145,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
           resume: bool = False, progress: Callable[[dict], None] | None = None,
           snapshot_steps: Collection[int] = (),
           on_snapshot: Callable[[int, Policy, TrainState], None] | None = None,
+          on_start: Callable[[Policy, TrainState], None] | None = None,
           report: Callable[[str], None] | None = None):
     """Trains a policy on ``dataset`` for ``config.num_steps`` updates, checkpointing in ``out_dir``.
 
@@ -159,9 +160,13 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         saved normaliser (the configurations must be the run's own).
       progress: called after every report with {'step', 'loss' (mean since the last report),
         'grad_norm', 'learning_rate', 'ema_decay', 'steps_per_s', 'samples_per_s',
-        'elapsed_s', 'checkpoint' (the step saved, or None)}.
+        'elapsed_s', 'checkpoint' (the step whose checkpoint was begun, written in the background;
+        or None)}.
       snapshot_steps: steps after which ``on_snapshot(step, policy, state)`` is called with the
         unreplicated TrainState (its time is not counted in the reported rates).
+      on_start: called once with the Policy and the initial (or restored) TrainState before the
+        first step (not at all when no step is left), e.g. to start compiling the snapshots'
+        evaluation beside training.
       report: called with a line about a resumed run's skipped (incomplete) checkpoints, or
         about an interrupt that left nothing to save (default: stderr).
 
@@ -192,6 +197,8 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         state, incomplete = restore_latest(out_dir, config, state, report)
         set_aside(out_dir, manager, incomplete)
     first_step = int(state.step)
+    if on_start is not None and first_step < config.num_steps:
+        on_start(policy, state)
 
     replicated = replicate(state, devices)
     data = replicate(dataset, devices)
