@@ -221,7 +221,7 @@ def compile_beside_training() -> bool:
     """Whether the evaluation compiles in a background thread while training runs: on an
     accelerator, whose host has cores to spare for XLA's compiler while the device trains (the
     evaluation's compile took 108 s after training on one H200); not on a CPU, where both would
-    share the same cores."""
+    share the same cores (the smoke job, nearly all compiling, still gained: README)."""
     return jax.default_backend() != "cpu"
 
 
