@@ -129,8 +129,7 @@ class PolicyEvaluator:
         from tfdp_jax.policy import Runner
 
         if self._compiled is None and self._ahead is None:
-            shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
-                x.shape, x.dtype, weak_type=getattr(x, "weak_type", False)), params)
+            shapes = jax.eval_shape(lambda: params)  # the thread holds no parameters
             self._ahead = InBackground(lambda: self._compile(Runner(self.policy, shapes), " beside training"))
 
     def _compile(self, runner, beside: str = ""):

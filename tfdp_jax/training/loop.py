@@ -221,7 +221,8 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
             raise CheckpointWriteError(finished if step is None else step, out_dir, error,
                                        manager.latest_step()) from error
 
-    def checkpoint(done: int, wait: bool) -> None:
+    def checkpoint(done: int) -> None:
+        """Begins step ``done``'s checkpoint (the last step's is waited for)."""
         nonlocal writing
         if manager.latest_step() != done:  # else saved already, by a save an interrupt cut short
             finish_writing()
@@ -233,7 +234,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
             except Exception as error:
                 raise CheckpointWriteError(done, out_dir, error, manager.latest_step()) from error
             writing = done
-        if wait:
+        if done == config.num_steps:
             finish_writing()
 
     def log_block(done: int, save: bool) -> None:
@@ -250,7 +251,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         now = time.perf_counter()
         rate = len(losses) / max(now - last_report, 1e-9)
         if save:
-            checkpoint(done, wait=done == config.num_steps)
+            checkpoint(done)
         last = block[-1]
         record = {"step": done, "loss": float(losses.mean()),
                   "grad_norm": float(last["grad_norm"][0]),
@@ -277,7 +278,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
                     paused = time.perf_counter()
                     on_snapshot(done, policy, _unreplicate(replicated))
                     if save:
-                        checkpoint(done, wait=done == config.num_steps)
+                        checkpoint(done)
                     last_report += time.perf_counter() - paused
     except KeyboardInterrupt:  # save what is finished, then stop as asked
         done = finished
@@ -294,7 +295,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
         if pending:
             log_block(done, save=intact)
         elif intact and done > first_step and manager.latest_step() != done:
-            checkpoint(done, wait=True)  # interrupted in a snapshot's callback, before its checkpoint
+            checkpoint(done)  # interrupted in a snapshot's callback, before its checkpoint
         finish_writing()
         raise
     except BaseException:  # another error stops the run: complete the write in flight, keep the error
