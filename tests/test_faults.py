@@ -16,6 +16,7 @@ import shutil
 import signal
 import types
 
+import jax
 import numpy as np
 import pytest
 
@@ -24,10 +25,12 @@ from experiments.cli import parse_seeds
 from tfdp_jax.data import EpisodeFormatError, load_dataset, read_episode
 from tfdp_jax.data.episode import save_episode
 from tfdp_jax.data.synthetic import synthetic_episode, write_synthetic_dataset
-from tfdp_jax.policy import SMOKE
+from tfdp_jax.policy import SMOKE, Policy
 from tfdp_jax.training import loop
 from tfdp_jax.training import (CheckpointWriteError, RunFolderError, TrainConfig, checkpoint_manager,
-                               load_trained_policy, record_training_data, run_lock, train as train_loop)
+                               create_train_state, load_trained_policy, record_training_data, run_lock,
+                               train as train_loop)
+from tfdp_jax.training.packing import LayoutError
 
 # test_training's policy, data and run: one compiled training step for both files
 POLICY = dataclasses.replace(SMOKE, variant="dp")
@@ -326,6 +329,29 @@ def test_a_partial_checkpoint_is_skipped_said_and_set_aside(finished_run, datase
     assert int(state.step) == 6 and checkpoint_manager(run, SHORT_RUN).latest_step() == 6
     assert os.path.isdir(os.path.join(run, "incomplete_checkpoints", "6"))  # kept, not deleted
     assert load_trained_policy(run, report=said.append)[2] == 6 and len(said) == 1
+
+
+def test_a_checkpoint_of_one_array_per_leaf_is_refused_not_set_aside(finished_run, dataset, tmp_path,
+                                                                     capsys):
+    """A run saved as tfdp-jax saved before its checkpoints were packed (orbax's StandardSave of
+    the TrainState itself) is complete, not partial: no fall-back, nothing moved aside."""
+    import orbax.checkpoint as ocp
+
+    run = _copy(finished_run, tmp_path)
+    shutil.rmtree(os.path.join(run, "checkpoints"))
+    like = jax.eval_shape(lambda: create_train_state(Policy.for_dataset(POLICY, dataset), SHORT_RUN))
+    old = jax.tree.map(lambda leaf: np.zeros(leaf.shape, leaf.dtype), like)
+    with ocp.CheckpointManager(os.path.abspath(os.path.join(run, "checkpoints"))) as manager:
+        manager.save(6, args=ocp.args.StandardSave(old))
+    expected = (rf"{run}/checkpoints/6: holds one array per leaf \(.*ema_params.*params.*step\), as "
+                r"tfdp-jax wrote checkpoints before they were packed")
+    with pytest.raises(LayoutError, match=expected):
+        load_trained_policy(run)
+    with pytest.raises(LayoutError, match=expected):
+        train_loop(POLICY, dataset, run, SHORT_RUN, resume=True)
+    assert not os.path.exists(os.path.join(run, "incomplete_checkpoints"))
+    assert evaluate.main(["--checkpoint", run, "--eval-seeds", "1"]) == 2
+    assert "holds one array per leaf" in capsys.readouterr().err
 
 
 def test_ctrl_c_during_training_checkpoints_the_finished_steps(dataset, tmp_path):

@@ -2,6 +2,9 @@
 (zero-padded to whole chunks), a restore returns every leaf (value, shape, dtype) saved, and a
 state of another layout is refused."""
 
+import os
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -106,7 +109,8 @@ def test_a_checkpoint_restores_the_state_saved_and_holds_two_arrays_per_dtype(tm
     metadata = manager.item_metadata(7)
     assert {dtype: set(arrays) for dtype, arrays in metadata.items()} == {
         d: {"values", "sizes"} for d in ("float32", "int32", "uint32", "bfloat16")}
-    with pytest.raises(LayoutError, match="float32 leaves"):  # orbax itself restores any shape
+    folder = os.path.join(str(tmp_path), "checkpoints", "7")  # orbax itself restores any shape
+    with pytest.raises(LayoutError, match=re.escape(f"{folder}: the packed float32 leaves")):
         restore_state(manager, _tree(np.random.default_rng(2), extra_leaf=True))
 
 

@@ -36,7 +36,7 @@ import orbax.checkpoint as ocp
 from tfdp_jax.files import write_json, write_text
 from tfdp_jax.policy import Normalizer, Policy, PolicyConfig
 from tfdp_jax.training.config import TrainConfig
-from tfdp_jax.training.packing import pack, packed_shapes, unpack
+from tfdp_jax.training.packing import LayoutError, pack, packed_shapes, unpack
 from tfdp_jax.training.state import TrainState, create_train_state
 
 POLICY_CONFIG, NORMALIZER, TRAIN_CONFIG, TRAINING_DATA, CHECKPOINTS, LOCK, INCOMPLETE = (
@@ -215,15 +215,46 @@ def restore_state(manager: ocp.CheckpointManager, like: TrainState, step: int | 
 
     Raises:
       FileNotFoundError: no checkpoint.
-      LayoutError: the checkpoint holds a state of other leaves than ``like``'s.
+      LayoutError: the checkpoint holds a state of other leaves than ``like``'s, or one array per
+        leaf (``check_layout``).
     """
     step = manager.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"{manager.directory}: no checkpoint to restore")
     shapes = packed_shapes(like, CHUNK_BYTES)
+    check_layout(manager, step, shapes)
     on_host = jax.tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), shapes)
     packed = manager.restore(step, args=ocp.args.PyTreeRestore(shapes, restore_args=on_host))
-    return unpack(packed, like)
+    try:
+        return unpack(packed, like)
+    except LayoutError as error:
+        raise LayoutError(f"{_step_folder(manager, step)}: {error}") from None
+
+
+def _step_folder(manager: ocp.CheckpointManager, step: int) -> str:
+    return os.path.join(str(manager.directory), str(step))
+
+
+def check_layout(manager: ocp.CheckpointManager, step: int, shapes: dict) -> None:
+    """Raises LayoutError, naming the step folder, if the tree saved at ``step`` is not packed
+    (``{dtype: {'values', 'sizes'}}``, as ``save_state`` writes it: the TrainState's own tree, one
+    array per leaf, is how tfdp-jax wrote checkpoints before they were packed) or is packed in
+    other dtypes than ``shapes``. A folder whose metadata cannot be read (left partial by a killed
+    write) passes: its restore fails on its own."""
+    try:
+        saved = manager.item_metadata(step).tree
+    except Exception:  # orbax raises several types for a partial folder
+        return
+    folder = _step_folder(manager, step)
+    packed = all(isinstance(group, dict) and set(group) == {"values", "sizes"} for group in saved.values())
+    if not packed:
+        raise LayoutError(
+            f"{folder}: holds one array per leaf ({', '.join(sorted(saved))}), as tfdp-jax wrote "
+            "checkpoints before they were packed into one buffer per dtype; this version restores "
+            "packed checkpoints only: train the run again, or load it with the version that wrote it")
+    if set(saved) != set(shapes):
+        raise LayoutError(f"{folder}: holds buffers of dtypes {sorted(saved)}, expected "
+                          f"{sorted(shapes)} (the state of another configuration)")
 
 
 def restore_latest(out_dir: str, config: TrainConfig, like: TrainState,
@@ -234,6 +265,8 @@ def restore_latest(out_dir: str, config: TrainConfig, like: TrainState,
 
     Raises:
       FileNotFoundError: no checkpoint, or none that restores (the latest one's error chained).
+      LayoutError: the latest step folder is complete but of another layout (``check_layout``,
+        ``packing.unpack``): not set aside, since the earlier ones were written alike.
     """
     report = report or (lambda message: print(message, file=sys.stderr))
     steps = sorted(checkpoint_manager(out_dir, config).all_steps(), reverse=True)
@@ -243,6 +276,8 @@ def restore_latest(out_dir: str, config: TrainConfig, like: TrainState,
     for step in steps:
         try:  # a fresh manager each time: a failed restore leaves orbax's handlers confused
             return restore_state(checkpoint_manager(out_dir, config), like, step), skipped
+        except LayoutError:  # written whole, of another layout: an earlier step would be too
+            raise
         except Exception as error:  # orbax raises several types for a partial folder
             report(f"checkpoint step {step} in {os.path.join(out_dir, CHECKPOINTS)} is incomplete "
                    f"or unreadable ({type(error).__name__}: {str(error).splitlines()[0][:200]}); "
