@@ -125,3 +125,17 @@ def test_a_checkpoint_stores_a_long_buffer_in_chunks_of_the_chunk_size(tmp_path,
     stored = manager.item_metadata(7)["float32"]["values"]
     assert stored.shape == (1280,) and stored.storage.chunk_shape == (256,)
     _same(restore_state(manager, jax.eval_shape(lambda: tree)), tree)
+
+
+def test_checkpoints_work_with_an_orbax_whose_numpy_handler_always_copies(tmp_path, monkeypatch):
+    """orbax 0.12.4 (on the GPU machine) has no ``deepcopy_host_arrays``: the handler without it."""
+    import orbax.checkpoint as ocp
+
+    class CopyingHandler(ocp.type_handlers.NumpyHandler):
+        def __init__(self, **options):
+            if options:
+                raise TypeError(f"unexpected keyword argument {next(iter(options))!r}")
+            super().__init__()
+
+    monkeypatch.setattr(ocp.type_handlers, "NumpyHandler", CopyingHandler)
+    assert type(tfdp_jax.training.checkpoint._numpy_handler()) is CopyingHandler

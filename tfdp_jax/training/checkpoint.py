@@ -152,8 +152,17 @@ def recorded_scene(out_dir: str) -> dict:
     return dict(_training_record(out_dir).get("scene") or {})
 
 
-_HOST_ARRAYS = ocp.type_handlers.create_type_handler_registry(
-    (np.ndarray, ocp.type_handlers.NumpyHandler(deepcopy_host_arrays=False)))
+def _numpy_handler() -> ocp.type_handlers.NumpyHandler:
+    """orbax's handler of host arrays without its copy before a write, where the installed orbax
+    has the option (0.12.13 has it, 0.12.4 does not: there a save holds one more copy of the
+    state in host memory while it writes)."""
+    try:
+        return ocp.type_handlers.NumpyHandler(deepcopy_host_arrays=False)
+    except TypeError:
+        return ocp.type_handlers.NumpyHandler()
+
+
+_HOST_ARRAYS = ocp.type_handlers.create_type_handler_registry((np.ndarray, _numpy_handler()))
 """The checkpoints' one type of leaf, host arrays, without orbax's defensive copy before a write:
 the packed buffers are this module's own, a fresh one for each save, and nothing changes them
 while a save (in the background too) writes them, so the copy would only add the state's size
