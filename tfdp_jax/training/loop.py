@@ -97,7 +97,12 @@ def _saved_policy(out_dir: str, policy: Policy, config: TrainConfig) -> Policy:
     return saved
 
 
+@jax.jit
 def _unreplicate(tree):
+    """The first device's copy of a replicated tree ((D, ...) leaves -> (...)), as one compiled
+    program, which the persistent compilation cache keeps: sliced leaf by leaf outside ``jit``,
+    each leaf shape compiled its own program at a run's first checkpoint, each too quick to
+    compile to be cached (``benchmarks/RESULTS.md``, "Checkpoints")."""
     return jax.tree.map(lambda x: x[0], tree)
 
 
