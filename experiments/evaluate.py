@@ -155,7 +155,7 @@ class PolicyEvaluator:
         if self._compiled is None:
             self._compiled = self._ahead.result() if self._ahead is not None else self._compile(runner)
         self.report("evaluation running")
-        self._bar = ProgressBar(len(self.seeds) * self.env.max_steps)
+        self._bar = ProgressBar(len(self.seeds) * self.env.max_steps, "control steps of all seeds")
         self._done[0], self._clock[0] = 0, time.perf_counter()
         rollouts = self._compiled(runner, self.seeds, self.sampler_rng_seed, self.reset_keys)
         if self.show_bar:

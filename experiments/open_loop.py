@@ -148,7 +148,7 @@ def run_open_loop(checkpoint_dir: str, data_dir: str | None = None, episodes: st
 
     window = (cfg.obs_steps, cfg.prediction_horizon, cfg.n_action_steps)
     target = action[executed_frames(dataset, frames, *window)]
-    bar, clock = ProgressBar(len(frames)), time.perf_counter()
+    bar, clock = ProgressBar(len(frames), "windows predicted"), time.perf_counter()
 
     def on_batch(done, total):
         if show_bar:

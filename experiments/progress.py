@@ -7,12 +7,16 @@ import time
 
 
 class ProgressBar:
-    """``[#####.....] done/total  rate /s  detail  ETA h:mm:ss`` redrawn in place on a stream."""
+    """``[#####.....] done/total  rate /s  detail  ETA h:mm:ss`` redrawn in place on a stream;
+    ``close`` leaves one line ``done/total <unit> in <seconds> s`` (the time since the bar was
+    made; none if it was never updated), which stays in a log that drops the redrawn lines."""
 
-    def __init__(self, total: int, stream=sys.stderr, width: int = 30):
-        self.total, self.stream, self.width = total, stream, width
+    def __init__(self, total: int, unit: str = "", stream=sys.stderr, width: int = 30):
+        self.total, self.unit, self.stream, self.width = total, unit, stream, width
+        self.done, self.started = None, time.perf_counter()
 
     def update(self, step: int, steps_per_s: float, detail: str = "") -> None:
+        self.done = step
         filled = int(self.width * step / self.total)
         eta = (self.total - step) / steps_per_s if steps_per_s > 0 else float("inf")
         eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if eta < 360_000 else "--:--:--"
@@ -22,4 +26,7 @@ class ProgressBar:
 
     def close(self) -> None:
         self.stream.write("\n")
+        if self.done is not None:
+            unit = f" {self.unit}" if self.unit else ""
+            self.stream.write(f"{self.done}/{self.total}{unit} in {time.perf_counter() - self.started:.1f} s\n")
         self.stream.flush()

@@ -270,7 +270,7 @@ def run_training(policy_config, config, out: str, data_dir: str, *, resume: bool
     os.makedirs(out, exist_ok=True)
     meta = read_meta(data_dir)
     record_training_data(out, data_dir, meta.get("task"), scene_options(meta.get("task_config") or {}))
-    bar = ProgressBar(config.num_steps)
+    bar = ProgressBar(config.num_steps, "training steps (compiling included)")
     with open(os.path.join(out, "metrics.jsonl"), "a" if resume else "w") as metrics:
         def progress(record):
             metrics.write(json.dumps(record) + "\n")
@@ -355,7 +355,7 @@ def task_dataset(task: str, data_root: str, seed: int, image_size: int, episodes
         print(f"not reusing {data_dir}: {reason}", file=sys.stderr)
     print(f"collecting {episodes} {task} demonstrations ({image_size}x{image_size}) -> {data_dir}",
           file=sys.stderr)
-    bar = ProgressBar(episodes)
+    bar = ProgressBar(episodes, f"{task} demonstrations collected")
 
     def progress(report):
         bar.update(report["succeeded"], report["succeeded"] / max(report["elapsed_s"], 1e-9),
