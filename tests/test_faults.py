@@ -11,6 +11,7 @@ import errno
 import fcntl
 import json
 import os
+import re
 import resource
 import shutil
 import signal
@@ -343,7 +344,8 @@ def test_a_checkpoint_of_one_array_per_leaf_is_refused_not_set_aside(finished_ru
     old = jax.tree.map(lambda leaf: np.zeros(leaf.shape, leaf.dtype), like)
     with ocp.CheckpointManager(os.path.abspath(os.path.join(run, "checkpoints"))) as manager:
         manager.save(6, args=ocp.args.StandardSave(old))
-    expected = (rf"{run}/checkpoints/6: holds one array per leaf \(.*ema_params.*params.*step\), as "
+    expected = (re.escape(f"{run}/checkpoints/6: holds one array per leaf (")
+                + r".*ema_params.*params.*step\), as "
                 r"tfdp-jax wrote checkpoints before they were packed")
     with pytest.raises(LayoutError, match=expected):
         load_trained_policy(run)

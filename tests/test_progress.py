@@ -16,7 +16,8 @@ def test_a_closed_bar_leaves_the_count_and_the_time_since_it_was_made(monkeypatc
     bar.close()
     lines = stream.getvalue().split("\r")
     assert lines[1] == "[####......] 12/30 0.50/s  demos  ETA 00:00:36"
-    assert lines[2] == "[##########] 30/30 0.50/s  demos  ETA 00:00:00\n30/30 keyboard demonstrations collected in 63.2 s\n"
+    assert lines[2] == ("[##########] 30/30 0.50/s  demos  ETA 00:00:00\n"
+                        "30/30 keyboard demonstrations collected in 63.2 s\n")
 
 
 def test_a_bar_never_updated_closes_without_a_summary():

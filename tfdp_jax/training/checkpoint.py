@@ -225,13 +225,13 @@ def restore_state(manager: ocp.CheckpointManager, like: TrainState, step: int | 
     Raises:
       FileNotFoundError: no checkpoint.
       LayoutError: the checkpoint holds a state of other leaves than ``like``'s, or one array per
-        leaf (``check_layout``).
+        leaf (``_check_layout``).
     """
     step = manager.latest_step() if step is None else step
     if step is None:
         raise FileNotFoundError(f"{manager.directory}: no checkpoint to restore")
     shapes = packed_shapes(like, CHUNK_BYTES)
-    check_layout(manager, step, shapes)
+    _check_layout(manager, step, shapes)
     on_host = jax.tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), shapes)
     packed = manager.restore(step, args=ocp.args.PyTreeRestore(shapes, restore_args=on_host))
     try:
@@ -244,7 +244,7 @@ def _step_folder(manager: ocp.CheckpointManager, step: int) -> str:
     return os.path.join(str(manager.directory), str(step))
 
 
-def check_layout(manager: ocp.CheckpointManager, step: int, shapes: dict) -> None:
+def _check_layout(manager: ocp.CheckpointManager, step: int, shapes: dict) -> None:
     """Raises LayoutError, naming the step folder, if the tree saved at ``step`` is not packed
     (``{dtype: {'values', 'sizes'}}``, as ``save_state`` writes it: the TrainState's own tree, one
     array per leaf, is how tfdp-jax wrote checkpoints before they were packed) or is packed in
@@ -255,7 +255,8 @@ def check_layout(manager: ocp.CheckpointManager, step: int, shapes: dict) -> Non
     except Exception:  # orbax raises several types for a partial folder
         return
     folder = _step_folder(manager, step)
-    packed = all(isinstance(group, dict) and set(group) == {"values", "sizes"} for group in saved.values())
+    packed = isinstance(saved, dict) and all(
+        isinstance(group, dict) and set(group) == {"values", "sizes"} for group in saved.values())
     if not packed:
         raise LayoutError(
             f"{folder}: holds one array per leaf ({', '.join(sorted(saved))}), as tfdp-jax wrote "
@@ -274,7 +275,7 @@ def restore_latest(out_dir: str, config: TrainConfig, like: TrainState,
 
     Raises:
       FileNotFoundError: no checkpoint, or none that restores (the latest one's error chained).
-      LayoutError: the latest step folder is complete but of another layout (``check_layout``,
+      LayoutError: the latest step folder is complete but of another layout (``_check_layout``,
         ``packing.unpack``): not set aside, since the earlier ones were written alike.
     """
     report = report or (lambda message: print(message, file=sys.stderr))
