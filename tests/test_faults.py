@@ -28,9 +28,9 @@ from tfdp_jax.data.episode import save_episode
 from tfdp_jax.data.synthetic import synthetic_episode, write_synthetic_dataset
 from tfdp_jax.policy import SMOKE, Policy
 from tfdp_jax.training import loop
-from tfdp_jax.training import (CheckpointWriteError, RunFolderError, TrainConfig, checkpoint_manager,
-                               create_train_state, load_trained_policy, record_training_data, run_lock,
-                               train as train_loop)
+from tfdp_jax.training import (CheckpointWriteError, NonFiniteLossError, RunFolderError, TrainConfig,
+                               checkpoint_manager, create_train_state, load_trained_policy,
+                               record_training_data, run_lock, train as train_loop)
 from tfdp_jax.training.packing import LayoutError
 
 # test_training's policy, data and run: one compiled training step for both files
@@ -354,6 +354,32 @@ def test_a_checkpoint_of_one_array_per_leaf_is_refused_not_set_aside(finished_ru
     assert not os.path.exists(os.path.join(run, "incomplete_checkpoints"))
     assert evaluate.main(["--checkpoint", run, "--eval-seeds", "1"]) == 2
     assert "holds one array per leaf" in capsys.readouterr().err
+
+
+def test_a_parameter_gone_non_finite_under_finite_losses_is_not_checkpointed(dataset, tmp_path,
+                                                                             monkeypatch):
+    """The last step leaves one weight NaN while every loss stayed finite (each loss is computed
+    before its step's update): the check before the save stops the run, step 3 stays the last."""
+    real = loop.make_train_step
+
+    def poisoning_last_step(*args, **kwargs):
+        step = real(*args, **kwargs)
+
+        def poisoned(state, *rest):
+            state, metrics = step(state, *rest)
+            if int(state.step[0]) == SHORT_RUN.num_steps:
+                leaves, treedef = jax.tree.flatten(state.params)
+                leaves[-1] = leaves[-1].at[..., 0].set(np.nan)
+                state = state.replace(params=jax.tree.unflatten(treedef, leaves))
+            return state, metrics
+        return poisoned
+
+    monkeypatch.setattr(loop, "make_train_step", poisoning_last_step)
+    out = str(tmp_path / "run")
+    with pytest.raises(NonFiniteLossError, match="a parameter is not finite at step 6; training stopped, "
+                                                 "the last good checkpoint is step 3"):
+        train_loop(POLICY, dataset, out, SHORT_RUN)
+    assert checkpoint_manager(out, SHORT_RUN).all_steps() == [3]
 
 
 def test_ctrl_c_during_training_checkpoints_the_finished_steps(dataset, tmp_path):
