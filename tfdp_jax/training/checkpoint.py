@@ -251,9 +251,10 @@ def _check_layout(manager: ocp.CheckpointManager, step: int, shapes: dict) -> No
     other dtypes than ``shapes``. A folder whose metadata cannot be read (left partial by a killed
     write) passes: its restore fails on its own."""
     try:
-        saved = manager.item_metadata(step).tree
+        metadata = manager.item_metadata(step)
     except Exception:  # orbax raises several types for a partial folder
         return
+    saved = getattr(metadata, "tree", metadata)  # a tree's metadata object, or the tree itself
     folder = _step_folder(manager, step)
     packed = isinstance(saved, dict) and all(
         isinstance(group, dict) and set(group) == {"values", "sizes"} for group in saved.values())
