@@ -8,8 +8,9 @@ import time
 
 class ProgressBar:
     """``[#####.....] done/total  rate /s  detail  ETA h:mm:ss`` redrawn in place on a stream;
-    ``close`` leaves one line ``done/total <unit> in <seconds> s`` (the time since the bar was
-    made; none if it was never updated), which stays in a log that drops the redrawn lines."""
+    with a ``unit``, ``close`` leaves one line ``done/total <unit> in <seconds> s`` (the time since
+    the bar was made; none if it was never updated), which stays in a log that drops the redrawn
+    lines."""
 
     def __init__(self, total: int, unit: str = "", stream=sys.stderr, width: int = 30):
         self.total, self.unit, self.stream, self.width = total, unit, stream, width
@@ -26,7 +27,7 @@ class ProgressBar:
 
     def close(self) -> None:
         self.stream.write("\n")
-        if self.done is not None:
-            unit = f" {self.unit}" if self.unit else ""
-            self.stream.write(f"{self.done}/{self.total}{unit} in {time.perf_counter() - self.started:.1f} s\n")
+        if self.unit and self.done is not None:
+            seconds = time.perf_counter() - self.started
+            self.stream.write(f"{self.done}/{self.total} {self.unit} in {seconds:.1f} s\n")
         self.stream.flush()

@@ -270,7 +270,7 @@ def run_training(policy_config, config, out: str, data_dir: str, *, resume: bool
     os.makedirs(out, exist_ok=True)
     meta = read_meta(data_dir)
     record_training_data(out, data_dir, meta.get("task"), scene_options(meta.get("task_config") or {}))
-    bar = ProgressBar(config.num_steps, "training steps (compiling included)")
+    bar = ProgressBar(config.num_steps)  # no summary: it would time the final evaluation too
     with open(os.path.join(out, "metrics.jsonl"), "a" if resume else "w") as metrics:
         def progress(record):
             metrics.write(json.dumps(record) + "\n")
@@ -499,6 +499,16 @@ def run_job(policy, config, out: str, *, task: str | None = None, data: str | No
         return 2, None
 
 
+def _trained_steps(history: dict, out: str) -> str:
+    """'steps A-B in S s, compiling included': the steps this call trained and the loop's time
+    up to its last report (``elapsed_s`` of the last line of metrics.jsonl, before the final
+    evaluation)."""
+    with open(os.path.join(out, "metrics.jsonl")) as metrics:
+        last = json.loads(metrics.readlines()[-1])
+    return (f"steps {int(history['step'][0])}-{int(history['step'][-1])} in {last['elapsed_s']:.1f} s, "
+            "compiling included")
+
+
 def _run_job(policy_config, config, out, *, task, data, data_root, episodes, image_size,
              global_camera_tilt, evaluation, resume, devices) -> tuple[int, dict | None]:
     try:
@@ -525,8 +535,8 @@ def _run_job(policy_config, config, out, *, task, data, data_root, episodes, ima
         print(f"error: {error}", file=sys.stderr)
         return 2, None
     if len(history["loss"]):
-        print(f"trained to step {int(state.step)}; mean loss of the last 10 steps "
-              f"{history['loss'][-10:].mean():.4f}; run folder {out}")
+        print(f"trained to step {int(state.step)} ({_trained_steps(history, out)}); mean loss of the last "
+              f"10 steps {history['loss'][-10:].mean():.4f}; run folder {out}")
     else:
         print(f"nothing to train: the run in {out} is already at step {int(state.step)}")
     if evaluation is None:

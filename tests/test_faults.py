@@ -18,6 +18,7 @@ import signal
 import types
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -341,11 +342,11 @@ def test_a_checkpoint_of_one_array_per_leaf_is_refused_not_set_aside(finished_ru
     run = _copy(finished_run, tmp_path)
     shutil.rmtree(os.path.join(run, "checkpoints"))
     like = jax.eval_shape(lambda: create_train_state(Policy.for_dataset(POLICY, dataset), SHORT_RUN))
-    old = jax.tree.map(lambda leaf: np.zeros(leaf.shape, leaf.dtype), like)
+    old = jax.tree.map(lambda leaf: jnp.zeros(leaf.shape, leaf.dtype), like)  # jax.Arrays, as then
     with ocp.CheckpointManager(os.path.abspath(os.path.join(run, "checkpoints"))) as manager:
         manager.save(6, args=ocp.args.StandardSave(old))
     expected = (re.escape(f"{run}/checkpoints/6: holds one array per leaf (")
-                + r".*ema_params.*params.*step\), as "
+                + r"ema_params, opt_state, params, rng, step\), as "
                 r"tfdp-jax wrote checkpoints before they were packed")
     with pytest.raises(LayoutError, match=expected):
         load_trained_policy(run)

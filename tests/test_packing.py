@@ -109,9 +109,15 @@ def test_a_checkpoint_restores_the_state_saved_and_holds_two_arrays_per_dtype(tm
     metadata = manager.item_metadata(7)
     assert {dtype: set(arrays) for dtype, arrays in metadata.items()} == {
         d: {"values", "sizes"} for d in ("float32", "int32", "uint32", "bfloat16")}
-    folder = os.path.join(str(tmp_path), "checkpoints", "7")  # orbax itself restores any shape
+    folder = os.path.join(str(tmp_path), "checkpoints", "7")
+    # orbax itself restores a buffer of any length: the sizes catch the extra leaf
     with pytest.raises(LayoutError, match=re.escape(f"{folder}: the packed float32 leaves")):
         restore_state(manager, _tree(np.random.default_rng(2), extra_leaf=True))
+    without_bf16 = jax.tree.map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.bfloat16 else x, tree)
+    with pytest.raises(LayoutError, match=re.escape(
+            f"{folder}: holds buffers of dtypes ['bfloat16', 'float32', 'int32', 'uint32'], expected "
+            "['float32', 'int32', 'uint32'] (the state of another configuration)")):
+        restore_state(manager, without_bf16)
 
 
 def test_a_checkpoint_stores_a_long_buffer_in_chunks_of_the_chunk_size(tmp_path, monkeypatch):
@@ -127,8 +133,9 @@ def test_a_checkpoint_stores_a_long_buffer_in_chunks_of_the_chunk_size(tmp_path,
     _same(restore_state(manager, jax.eval_shape(lambda: tree)), tree)
 
 
-def test_checkpoints_work_with_an_orbax_whose_numpy_handler_always_copies(tmp_path, monkeypatch):
-    """orbax 0.12.4 (on the GPU machine) has no ``deepcopy_host_arrays``: the handler without it."""
+def test_the_host_array_handler_is_orbax_s_own_where_it_has_no_copy_option(monkeypatch):
+    """orbax 0.12.4 (on the GPU machine) has no ``deepcopy_host_arrays``: importing the checkpoints
+    failed there; the handler is then orbax's default one, which copies."""
     import orbax.checkpoint as ocp
 
     class CopyingHandler(ocp.type_handlers.NumpyHandler):

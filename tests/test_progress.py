@@ -20,7 +20,12 @@ def test_a_closed_bar_leaves_the_count_and_the_time_since_it_was_made(monkeypatc
                         "30/30 keyboard demonstrations collected in 63.2 s\n")
 
 
-def test_a_bar_never_updated_closes_without_a_summary():
+def test_a_bar_never_updated_or_without_a_unit_closes_without_a_summary():
     stream = io.StringIO()
-    progress.ProgressBar(5, stream=stream).close()
+    progress.ProgressBar(5, "steps", stream=stream).close()
     assert stream.getvalue() == "\n"
+    stream = io.StringIO()
+    bar = progress.ProgressBar(5, stream=stream, width=5)
+    bar.update(5, 1.0)
+    bar.close()
+    assert stream.getvalue() == "\r[#####] 5/5 1.00/s    ETA 00:00:00\n"

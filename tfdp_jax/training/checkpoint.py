@@ -27,7 +27,7 @@ import os
 import shutil
 import socket
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import jax
 import numpy as np
@@ -163,10 +163,10 @@ def _numpy_handler() -> ocp.type_handlers.NumpyHandler:
 
 
 _HOST_ARRAYS = ocp.type_handlers.create_type_handler_registry((np.ndarray, _numpy_handler()))
-"""The checkpoints' one type of leaf, host arrays, without orbax's defensive copy before a write:
-the packed buffers are this module's own, a fresh one for each save, and nothing changes them
-while a save (in the background too) writes them, so the copy would only add the state's size
-to a save's memory."""
+"""The checkpoints' one type of leaf, host arrays, without orbax's defensive copy before a write
+where orbax has the option (``_numpy_handler``): the packed buffers are this module's own, a
+fresh one for each save, and nothing changes them while a save (in the background too) writes
+them, so the copy would only add the state's size to a save's memory."""
 
 
 def checkpoint_manager(out_dir: str, config: TrainConfig,
@@ -241,7 +241,22 @@ def restore_state(manager: ocp.CheckpointManager, like: TrainState, step: int | 
 
 
 def _step_folder(manager: ocp.CheckpointManager, step: int) -> str:
+    """The folder of ``step``'s checkpoint."""
     return os.path.join(str(manager.directory), str(step))
+
+
+def _saved_tree(manager: ocp.CheckpointManager, step: int) -> Mapping | None:
+    """The tree of leaf metadata saved at ``step``, read with orbax's default type handlers (which
+    know every leaf type, also the jax.Arrays of the checkpoints written before the packing, that
+    the checkpoints' own manager cannot read), or None where there is none to read (a folder left
+    partial by a killed write)."""
+    reader = ocp.CheckpointManager(manager.directory, item_handlers=ocp.PyTreeCheckpointHandler())
+    try:
+        metadata = reader.item_metadata(step)
+    except Exception:  # orbax raises several types for a partial folder
+        return None
+    tree = getattr(metadata, "tree", metadata)  # a tree's metadata object, or the tree itself
+    return tree if isinstance(tree, Mapping) else None
 
 
 def _check_layout(manager: ocp.CheckpointManager, step: int, shapes: dict) -> None:
@@ -250,14 +265,12 @@ def _check_layout(manager: ocp.CheckpointManager, step: int, shapes: dict) -> No
     array per leaf, is how tfdp-jax wrote checkpoints before they were packed) or is packed in
     other dtypes than ``shapes``. A folder whose metadata cannot be read (left partial by a killed
     write) passes: its restore fails on its own."""
-    try:
-        metadata = manager.item_metadata(step)
-    except Exception:  # orbax raises several types for a partial folder
+    saved = _saved_tree(manager, step)
+    if saved is None:
         return
-    saved = getattr(metadata, "tree", metadata)  # a tree's metadata object, or the tree itself
     folder = _step_folder(manager, step)
-    packed = isinstance(saved, dict) and all(
-        isinstance(group, dict) and set(group) == {"values", "sizes"} for group in saved.values())
+    packed = all(isinstance(group, Mapping) and set(group) == {"values", "sizes"}
+                 for group in saved.values())
     if not packed:
         raise LayoutError(
             f"{folder}: holds one array per leaf ({', '.join(sorted(saved))}), as tfdp-jax wrote "
@@ -276,7 +289,7 @@ def restore_latest(out_dir: str, config: TrainConfig, like: TrainState,
 
     Raises:
       FileNotFoundError: no checkpoint, or none that restores (the latest one's error chained).
-      LayoutError: the latest step folder is complete but of another layout (``_check_layout``,
+      LayoutError: the first step folder that reads is of another layout (``_check_layout``,
         ``packing.unpack``): not set aside, since the earlier ones were written alike.
     """
     report = report or (lambda message: print(message, file=sys.stderr))

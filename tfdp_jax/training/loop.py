@@ -99,10 +99,9 @@ def _saved_policy(out_dir: str, policy: Policy, config: TrainConfig) -> Policy:
 
 @jax.jit
 def _unreplicate(tree):
-    """The first device's copy of a replicated tree ((D, ...) leaves -> (...)), as one compiled
-    program, which the persistent compilation cache keeps: sliced leaf by leaf outside ``jit``,
-    each leaf shape compiled its own program at a run's first checkpoint, each too quick to
-    compile to be cached (``benchmarks/RESULTS.md``, "Checkpoints")."""
+    """One copy of a replicated tree ((D, ...) leaves -> (...)), sliced by one compiled program:
+    sliced leaf by leaf outside ``jit``, each leaf shape compiled its own program at a run's first
+    checkpoint (42 for the TrainState's 1576 leaves; ``benchmarks/RESULTS.md``, "Checkpoints")."""
     return jax.tree.map(lambda x: x[0], tree)
 
 
@@ -184,6 +183,7 @@ def train(policy_config: PolicyConfig, dataset: Dataset, out_dir: str,
       CheckpointWriteError: a checkpoint could not be written.
       RunFolderError: ``out_dir`` holds checkpoints and ``resume`` is False, or a resumed run's
         configuration differs from the saved one.
+      LayoutError: a resumed run's checkpoint is of another layout (``checkpoint.restore_latest``).
     """
     report = report or (lambda message: print(message, file=sys.stderr))
     devices = list(jax.local_devices() if devices is None else devices)
