@@ -250,9 +250,9 @@ def _saved_tree(manager: ocp.CheckpointManager, step: int) -> Mapping | None:
     know every leaf type, also the jax.Arrays of the checkpoints written before the packing, that
     the checkpoints' own manager cannot read), or None where there is none to read (a folder left
     partial by a killed write)."""
-    reader = ocp.CheckpointManager(manager.directory, item_handlers=ocp.PyTreeCheckpointHandler())
     try:
-        metadata = reader.item_metadata(step)
+        with ocp.CheckpointManager(manager.directory, item_handlers=ocp.PyTreeCheckpointHandler()) as reader:
+            metadata = reader.item_metadata(step)
     except Exception:  # orbax raises several types for a partial folder
         return None
     tree = getattr(metadata, "tree", metadata)  # a tree's metadata object, or the tree itself
