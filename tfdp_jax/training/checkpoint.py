@@ -162,11 +162,14 @@ def _numpy_handler() -> ocp.type_handlers.NumpyHandler:
         return ocp.type_handlers.NumpyHandler()
 
 
-_HOST_ARRAYS = ocp.type_handlers.create_type_handler_registry((np.ndarray, _numpy_handler()))
+_HOST_ARRAYS = ocp.type_handlers.create_type_handler_registry(
+    (np.ndarray, _numpy_handler()), (jax.Array, ocp.type_handlers.ArrayHandler()))
 """The checkpoints' one type of leaf, host arrays, without orbax's defensive copy before a write
 where orbax has the option (``_numpy_handler``): the packed buffers are this module's own, a
 fresh one for each save, and nothing changes them while a save (in the background too) writes
-them, so the copy would only add the state's size to a save's memory."""
+them, so the copy would only add the state's size to a save's memory. jax.Arrays are known too,
+so that the metadata of a checkpoint written before the packing (of jax.Arrays) reads
+(``_check_layout``)."""
 
 
 def checkpoint_manager(out_dir: str, config: TrainConfig,
@@ -246,13 +249,10 @@ def _step_folder(manager: ocp.CheckpointManager, step: int) -> str:
 
 
 def _saved_tree(manager: ocp.CheckpointManager, step: int) -> Mapping | None:
-    """The tree of leaf metadata saved at ``step``, read with orbax's default type handlers (which
-    know every leaf type, also the jax.Arrays of the checkpoints written before the packing, that
-    the checkpoints' own manager cannot read), or None where there is none to read (a folder left
-    partial by a killed write)."""
+    """The tree of leaf metadata saved at ``step``, or None where there is none to read (a folder
+    left partial by a killed write)."""
     try:
-        with ocp.CheckpointManager(manager.directory, item_handlers=ocp.PyTreeCheckpointHandler()) as reader:
-            metadata = reader.item_metadata(step)
+        metadata = manager.item_metadata(step)
     except Exception:  # orbax raises several types for a partial folder
         return None
     tree = getattr(metadata, "tree", metadata)  # a tree's metadata object, or the tree itself
