@@ -43,7 +43,7 @@ watch)
   }
   while [ ! -e "$dir/exit" ] && [ "$(date +%s)" -lt "$until" ]; do
     copy
-    for _ in $(seq 20); do [ -e "$dir/exit" ] && break; sleep 1; done
+    for _ in $(seq 20); do [ -e "$dir/exit" ] || [ "$(date +%s)" -ge "$until" ] && break; sleep 1; done
   done
   if [ ! -e "$dir/exit" ] && [ "$(id -u)" -ne 0 ]; then
     echo "$0: not root, so the job would end with this call: interrupting it"
