@@ -13,14 +13,21 @@
 #                                              # profile of tfdp alone (for a call with less time)
 #   bash benchmarks/gpu_suite.sh OUT eval      # about 5 minutes: closed-loop evaluation episodes/s
 #                                              # at 24 and 256 seeds (eval_bench)
+#   bash benchmarks/gpu_suite.sh OUT graphs    # about 6 minutes: DDIM-10 chunk latency, dp and
+#                                              # tfdp, with XLA's command buffers (CUDA graphs) as
+#                                              # by default, off, and over the sampling loop too
 #
 # Each bench writes OUT/<bench>_<config>.json (the card's name inside) and its log beside it;
 # a bench that overruns its time slot is stopped and the next one runs.
 set -u
-out=${1:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency|eval}
-part=${2:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency|eval}
+out=${1:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency|eval|graphs}
+part=${2:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency|eval|graphs}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
+
+COMMAND_BUFFER_LOOPS=FUSION,CUBLAS,CUBLASLT,CUDNN,CUSTOM_CALL,WHILE,CONDITIONAL
+# XLA's command buffer kinds: its usual ones and the loops' and branches' (the denoising loop is a
+# while loop: with WHILE one CUDA graph runs every step, without it each step's kernels launch)
 
 bench() {  # bench SECONDS NAME MODULE ARGS...
   local seconds=$1 name=$2 module=$3
@@ -56,5 +63,18 @@ case $part in
     bench 150 train_gpu_b32_bf16 train_bench --batch 32 --dtype bfloat16 --steps 10 --variants dp,tfdp
     bench 200 train_gpu_b256_bf16 train_bench --batch 256 --dtype bfloat16 --steps 5 --variants dp,tfdp,dp_histact
     ;;
-  *) echo "unknown part $part (kernels, train, short, profile, latency or eval)" >&2; exit 2 ;;
+  graphs)  # XLA_FLAGS are read when a process starts its backend: one process per setting
+    for setting in default off loops; do
+      case $setting in
+        default) flags="" ;;
+        off) flags="--xla_gpu_enable_command_buffer=" ;;
+        loops) flags="--xla_gpu_enable_command_buffer=$COMMAND_BUFFER_LOOPS --xla_gpu_graph_min_graph_size=1" ;;
+      esac
+      joined=${XLA_FLAGS:-}
+      [ -n "$flags" ] && joined="${joined:+$joined }$flags"
+      XLA_FLAGS=$joined bench 150 "infer_gpu_graphs_$setting" infer_bench --variants dp tfdp \
+        --samplers ddim --dtypes float32
+    done
+    ;;
+  *) echo "unknown part $part (kernels, train, short, profile, latency, eval or graphs)" >&2; exit 2 ;;
 esac

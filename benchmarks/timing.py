@@ -42,13 +42,14 @@ def compile_seconds(call: Callable[[], object]) -> float:
 
 
 def run_meta(**extra) -> dict:
-    """Date, backend, device name, CPU count, load and JAX version of this run."""
+    """Date, backend, device name, CPU count, load, JAX version and ``XLA_FLAGS`` of this run."""
     device = jax.devices()[0]
     return {
         "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "backend": jax.default_backend(), "device": device.device_kind,
         "device_count": jax.device_count(), "cpu_count": os.cpu_count(),
-        "load_average_1min": os.getloadavg()[0], "jax": jax.__version__, **extra,
+        "load_average_1min": os.getloadavg()[0], "jax": jax.__version__,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""), **extra,
     }
 
 

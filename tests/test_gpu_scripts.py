@@ -114,7 +114,7 @@ def _bench_commands(tmp_path, part):
 
 def test_every_part_of_the_gpu_suite_passes_its_benches_options_they_accept(tmp_path):
     benches = {}
-    for part in ("kernels", "train", "short", "profile", "latency", "eval"):
+    for part in ("kernels", "train", "short", "profile", "latency", "eval", "graphs"):
         (tmp_path / part).mkdir()
         benches[part] = _bench_commands(tmp_path / part, part)
     assert [module for module, _ in benches["kernels"]] == [
@@ -128,13 +128,36 @@ def test_every_part_of_the_gpu_suite_passes_its_benches_options_they_accept(tmp_
     assert benches["latency"][-1][1].variants == ["tfdp"]
     ((module, evaluation),) = benches["eval"]
     assert module == "benchmarks.eval_bench" and evaluation.seeds == [24, 256]
+    assert [pathlib.Path(args.json).name for _, args in benches["graphs"]] == [
+        "infer_gpu_graphs_default.json", "infer_gpu_graphs_off.json", "infer_gpu_graphs_loops.json"]
+    assert all(args.variants == ["dp", "tfdp"] and args.samplers == ["ddim"]
+               for _, args in benches["graphs"])
+
+
+def test_the_graphs_part_runs_each_command_buffer_setting_in_its_own_process(tmp_path):
+    """XLA reads XLA_FLAGS once, when a process starts its backend: each setting is one bench
+    process, the caller's own flags kept before it."""
+    shim = tmp_path / "bin" / "python"
+    shim.parent.mkdir()
+    shim.write_text(f"#!/bin/sh\nexec {shlex.quote(sys.executable)} -c "
+                    "'import os; open(\"flags.txt\", \"a\").write(os.environ[\"XLA_FLAGS\"] + \"\\n\")'\n")
+    shim.chmod(0o755)
+    environ = {**os.environ, "PATH": f"{shim.parent}{os.pathsep}{os.environ['PATH']}",
+               "XLA_FLAGS": "--xla_dump_to=dumps"}
+    subprocess.run(["bash", str(SUITE), str(tmp_path / "out"), "graphs"], cwd=tmp_path, env=environ,
+                   check=True, timeout=60, capture_output=True)
+    default, off, loops = (tmp_path / "flags.txt").read_text().splitlines()
+    assert default == "--xla_dump_to=dumps"
+    assert off == "--xla_dump_to=dumps --xla_gpu_enable_command_buffer="
+    kinds = loops.split("--xla_gpu_enable_command_buffer=")[1].split()[0].split(",")
+    assert {"WHILE", "CONDITIONAL", "FUSION"} <= set(kinds) and loops.startswith("--xla_dump_to=dumps ")
 
 
 def test_an_unknown_gpu_suite_part_is_refused_with_the_known_ones(tmp_path):
     result = subprocess.run(["bash", str(SUITE), str(tmp_path), "everything"], capture_output=True,
                             text=True, timeout=60)
     assert result.returncode == 2
-    assert "kernels, train, short, profile, latency or eval" in result.stderr
+    assert "kernels, train, short, profile, latency, eval or graphs" in result.stderr
 
 
 def test_replicate_gpu_runs_each_pattern_in_its_own_logged_process_with_the_options(tmp_path):
