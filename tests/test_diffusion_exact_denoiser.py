@@ -106,6 +106,9 @@ SAMPLERS = {
     "ddim_eta_half": dict(kind="ddim", eta=0.5),
     "flow_euler": dict(kind="flow"),
     "flow_heun": dict(kind="flow", integrator="heun"),
+    # several steps per loop iteration (all 10: straight-line code): the same sampler
+    "ddim_unrolled": dict(kind="ddim", unroll=10),
+    "flow_heun_unrolled": dict(kind="flow", integrator="heun", unroll=10),
 }
 
 
@@ -127,8 +130,9 @@ def test_ddim_with_eta_one_and_all_steps_matches_ddpm_in_distribution():
     assert abs(np.mean(ddpm > 0) - np.mean(ddim > 0)) < 0.03
 
 
-@pytest.mark.parametrize("kind", ["ddpm", "ddim", "flow"])
-def test_point_mass_data_is_recovered_exactly(kind):
+@pytest.mark.parametrize("kind, unroll", [("ddpm", 1), ("ddim", 1), ("flow", 1), ("ddpm", 3), ("ddim", 10),
+                                          ("flow", 10)])
+def test_point_mass_data_is_recovered_exactly(kind, unroll):
     """For data x0 = c the exact denoiser is linear in x_t, and every sampler must land on c."""
     c = 0.3
     abar = jnp.asarray(ABAR, jnp.float32)
@@ -136,7 +140,7 @@ def test_point_mass_data_is_recovered_exactly(kind):
         denoise_fn = lambda x, t: (c - x) / (1 - t[:, None])
     else:
         denoise_fn = lambda x, t: (x - jnp.sqrt(abar[t, None]) * c) / jnp.sqrt(1 - abar[t, None])
-    sampler = make_sampler(kind, clip_sample=False)
+    sampler = make_sampler(kind, clip_sample=False, unroll=unroll)
     x = jax.jit(lambda rng: sampler.sample(denoise_fn, rng, (16, 3)))(jax.random.key(5))
     np.testing.assert_allclose(x, c, atol=1e-4)
 

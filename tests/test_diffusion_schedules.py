@@ -126,6 +126,8 @@ def test_make_sampler_passes_options():
     custom = squared_cosine_schedule(20, max_beta=0.5)
     assert make_sampler("ddpm", 20, beta_schedule=custom).schedule is custom
     assert make_sampler("flow", None, integrator="heun").num_train_steps is None
+    assert [make_sampler(kind, unroll=5).unroll for kind in ("ddpm", "ddim", "flow")] == [5, 5, 5]
+    assert make_sampler("ddim").unroll == 1
 
 
 @pytest.mark.parametrize(
@@ -143,6 +145,8 @@ def test_make_sampler_passes_options():
         (("flow",), {"integrator": "rk4"}, "integrator"),
         (("ddpm",), {"beta_schedule": "sigmoid"}, "beta_schedule"),
         (("ddpm", 50), {"beta_schedule": squared_cosine_schedule(20)}, "beta_schedule"),
+        (("ddim",), {"unroll": 0}, "unroll"),
+        (("flow",), {"unroll": True}, "unroll"),
     ],
 )
 def test_make_sampler_rejects_bad_arguments(args, kwargs, match):

@@ -33,6 +33,9 @@ class DDIMSampler(EpsilonTraining):
       eta: scale of the injected noise, 0 (deterministic) to 1 (DDPM's posterior variance).
       timestep_spacing: "leading" (90, 80, ..., 0 for K = 100, n = 10; diffusers' default, as
         Diffusion Policy uses) or "trailing" (99, 89, ..., 9); see `inference_timesteps`.
+      unroll: steps per iteration of the device loop (``lax.scan``'s ``unroll``): 1 loops n
+        times; n is straight-line code, which XLA may schedule as one program (its command
+        buffers then cover every step). The samples are the same; compilation grows with it.
     """
 
     schedule: NoiseSchedule
@@ -40,6 +43,7 @@ class DDIMSampler(EpsilonTraining):
     clip_sample: bool = struct.field(pytree_node=False, default=True)
     eta: float = struct.field(pytree_node=False, default=0.0)
     timestep_spacing: str = struct.field(pytree_node=False, default="leading")
+    unroll: int = struct.field(pytree_node=False, default=1)
     kind: ClassVar[str] = "ddim"
 
     def sample(self, denoise_fn: DenoiseFn, rng: jax.Array, shape) -> jax.Array:
@@ -70,5 +74,5 @@ class DDIMSampler(EpsilonTraining):
 
         x_init = jax.random.normal(init_key, shape)
         step_keys = jax.random.split(steps_key, len(t_seq))
-        x0, _ = jax.lax.scan(step, x_init, (t_seq, t_prev_seq, step_keys))
+        x0, _ = jax.lax.scan(step, x_init, (t_seq, t_prev_seq, step_keys), unroll=self.unroll)
         return x0

@@ -31,11 +31,15 @@ class DDPMSampler(EpsilonTraining):
       schedule: the noise schedule of K = num_train_steps steps.
       num_inference_steps: n <= K steps visited, "leading" spacing (make_sampler's default: K).
       clip_sample: clip each x0 estimate to [-1, 1].
+      unroll: steps per iteration of the device loop (``lax.scan``'s ``unroll``): 1 loops n
+        times; n is straight-line code, which XLA may schedule as one program (its command
+        buffers then cover every step). The samples are the same; compilation grows with it.
     """
 
     schedule: NoiseSchedule
     num_inference_steps: int = struct.field(pytree_node=False)
     clip_sample: bool = struct.field(pytree_node=False, default=True)
+    unroll: int = struct.field(pytree_node=False, default=1)
     kind: ClassVar[str] = "ddpm"
 
     def sample(self, denoise_fn: DenoiseFn, rng: jax.Array, shape) -> jax.Array:
@@ -61,5 +65,5 @@ class DDPMSampler(EpsilonTraining):
 
         x_init = jax.random.normal(init_key, shape)
         step_keys = jax.random.split(steps_key, len(t_seq))
-        x0, _ = jax.lax.scan(step, x_init, (t_seq, t_prev_seq, step_keys))
+        x0, _ = jax.lax.scan(step, x_init, (t_seq, t_prev_seq, step_keys), unroll=self.unroll)
         return x0

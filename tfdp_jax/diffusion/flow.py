@@ -36,12 +36,16 @@ class FlowMatchingSampler:
       num_train_steps: K, the grid of training times, or None for continuous t.
       clip_sample: clip the final sample to [-1, 1].
       integrator: "euler" (the default) or "heun".
+      unroll: steps per iteration of the device loop (``lax.scan``'s ``unroll``): 1 loops n
+        times; n is straight-line code, which XLA may schedule as one program (its command
+        buffers then cover every step). The samples are the same; compilation grows with it.
     """
 
     num_inference_steps: int = struct.field(pytree_node=False, default=10)
     num_train_steps: Optional[int] = struct.field(pytree_node=False, default=100)
     clip_sample: bool = struct.field(pytree_node=False, default=True)
     integrator: str = struct.field(pytree_node=False, default="euler")
+    unroll: int = struct.field(pytree_node=False, default=1)
     kind: ClassVar[str] = "flow"
 
     @property
@@ -92,5 +96,5 @@ class FlowMatchingSampler:
             return x + h * v, None
 
         x_init = jax.random.normal(rng, shape)
-        x, _ = jax.lax.scan(step, x_init, jnp.arange(n, dtype=jnp.float32))
+        x, _ = jax.lax.scan(step, x_init, jnp.arange(n, dtype=jnp.float32), unroll=self.unroll)
         return jnp.clip(x, -1.0, 1.0) if self.clip_sample else x

@@ -34,6 +34,7 @@ def make_sampler(
     num_train_steps: int | None = 100,
     num_inference_steps: int | None = None,
     clip_sample: bool = True,
+    unroll: int = 1,
     **options,
 ) -> Sampler:
     """Builds the sampler of `kind` with the paper's defaults.
@@ -44,6 +45,9 @@ def make_sampler(
         {0, 1/K, ..., (K - 1)/K}, or None for continuous t ~ U[0, 1).
       num_inference_steps: sampling steps; None means K for "ddpm" and 10 for "ddim" and "flow".
       clip_sample: clip x0 estimates (ddpm, ddim) or the final sample (flow) to [-1, 1].
+      unroll: denoising steps per iteration of the sampling loop (1; the samplers' ``unroll``).
+        Fully unrolled, a many-step sampler whose steps are all elementwise can exhaust the
+        compiler's memory: DDPM-100 with a closed-form denoiser took 22 GB on the CPU.
       **options: for "ddpm", beta_schedule: "squared_cosine" (the default), "linear", or a
         `NoiseSchedule` of K steps. For "ddim", beta_schedule, eta (0.0) and timestep_spacing
         ("leading", the default, or "trailing"). For "flow", integrator ("euler" or "heun").
@@ -60,6 +64,8 @@ def make_sampler(
         isinstance(num_train_steps, int) and num_train_steps >= 1
     ):
         raise ValueError(f"num_train_steps must be a positive int, got {num_train_steps!r}")
+    if not (isinstance(unroll, int) and not isinstance(unroll, bool) and unroll >= 1):
+        raise ValueError(f"unroll must be a positive int (steps per loop iteration), got {unroll!r}")
 
     if kind == "flow":
         n = 10 if num_inference_steps is None else num_inference_steps
@@ -68,7 +74,7 @@ def make_sampler(
         integrator = options.get("integrator", "euler")
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
-        return FlowMatchingSampler(n, num_train_steps, clip_sample, integrator)
+        return FlowMatchingSampler(n, num_train_steps, clip_sample, integrator, unroll)
 
     if num_train_steps is None:
         raise ValueError(f"num_train_steps must be a positive int for {kind!r}, got None")
@@ -76,7 +82,7 @@ def make_sampler(
     if kind == "ddpm":
         n = num_train_steps if num_inference_steps is None else num_inference_steps
         inference_timesteps(num_train_steps, n)
-        return DDPMSampler(schedule, n, clip_sample)
+        return DDPMSampler(schedule, n, clip_sample, unroll)
 
     n = 10 if num_inference_steps is None else num_inference_steps
     eta = float(options.get("eta", 0.0))
@@ -84,7 +90,7 @@ def make_sampler(
         raise ValueError(f"eta must lie in [0, 1], got {eta}")
     spacing = options.get("timestep_spacing", "leading")
     inference_timesteps(num_train_steps, n, spacing)
-    return DDIMSampler(schedule, n, clip_sample, eta, spacing)
+    return DDIMSampler(schedule, n, clip_sample, eta, spacing, unroll)
 
 
 def _noise_schedule(beta_schedule, num_train_steps: int) -> NoiseSchedule:
