@@ -13,9 +13,10 @@
 #                                              # profile of tfdp alone (for a call with less time)
 #   bash benchmarks/gpu_suite.sh OUT eval      # about 5 minutes: closed-loop evaluation episodes/s
 #                                              # at 24 and 256 seeds (eval_bench)
-#   bash benchmarks/gpu_suite.sh OUT graphs    # about 6 minutes: DDIM-10 chunk latency, dp and
-#                                              # tfdp, with XLA's command buffers (CUDA graphs) as
-#                                              # by default, off, and over the sampling loop too
+#   bash benchmarks/gpu_suite.sh OUT graphs    # about 6 minutes: tfdp's DDIM-10 chunk latency,
+#                                              # its loop and unrolled (--unroll 1 10), with XLA's
+#                                              # command buffers (CUDA graphs) as by default, off,
+#                                              # and over loops too
 #
 # Each bench writes OUT/<bench>_<config>.json (the card's name inside) and its log beside it;
 # a bench that overruns its time slot is stopped and the next one runs.
@@ -72,8 +73,8 @@ case $part in
       esac
       joined=${XLA_FLAGS:-}
       [ -n "$flags" ] && joined="${joined:+$joined }$flags"
-      XLA_FLAGS=$joined bench 150 "infer_gpu_graphs_$setting" infer_bench --variants dp tfdp \
-        --samplers ddim --dtypes float32
+      XLA_FLAGS=$joined bench 150 "infer_gpu_graphs_$setting" infer_bench --variants tfdp \
+        --samplers ddim --dtypes float32 --unroll 1 10
     done
     ;;
   *) echo "unknown part $part (kernels, train, short, profile, latency, eval or graphs)" >&2; exit 2 ;;

@@ -8,10 +8,13 @@ per stream, UNet (512, 1024, 2048)) with random weights: latency does not depend
 It also times the trace update alone (``Runner.frame``), the paper's "field rendering" share.
 In bfloat16 the denoising loop reads the UNet's weights cast once per chunk
 (``Policy.sampling_params``); ``--cast-every-step`` adds, beside each bfloat16 row, the baseline
-whose loop reads the float32 weights and casts them in every layer at every step.
+whose loop reads the float32 weights and casts them in every layer at every step. ``--unroll 1 10``
+times each configuration with 1 and with 10 denoising steps per iteration of the sampling loop
+(the samplers' ``unroll``: 10 makes DDIM-10 straight-line code).
 
     python -m benchmarks.infer_bench [--variants dp tfdp] [--samplers ddpm ddim flow]
-        [--dtypes float32 bfloat16] [--cast-every-step] [--image-size 128] [--json FILE]
+        [--dtypes float32 bfloat16] [--cast-every-step] [--unroll 1 ...] [--image-size 128]
+        [--json FILE]
 
 The same command runs on CPU and GPU. It prints milliseconds per chunk and tfdp's overhead
 over dp for the same sampler and dtype (the paper: dp ~0.31 s per chunk on an RTX 5080, tfdp +6.4 %).
@@ -54,13 +57,26 @@ class CastEveryStep(Policy):
         return params
 
 
+@struct.dataclass
+class Unrolled(Policy):
+    """A policy whose sampler runs ``unroll`` denoising steps per iteration of its loop."""
+
+    unroll: int = struct.field(pytree_node=False, default=1)
+
+    @property
+    def sampler(self):
+        return dataclasses.replace(super().sampler, unroll=self.unroll)
+
+
 def make_runner(variant: str, sampler: str, dtype: str, image_size: int,
-                cast_once: bool = True) -> tuple[Runner, Camera]:
+                cast_once: bool = True, unroll: int = 1) -> tuple[Runner, Camera]:
     kind, steps = SAMPLERS[sampler]
     config = dataclasses.replace(PAPER, variant=variant, sampler=kind, num_inference_steps=steps,
                                  dtype=dtype, image_size=image_size)
-    policy = (Policy if cast_once else CastEveryStep)(normalizer=workspace_normalizer(), config=config,
-                                                      action_dim=4)
+    if cast_once:
+        policy = Unrolled(normalizer=workspace_normalizer(), config=config, action_dim=4, unroll=unroll)
+    else:
+        policy = CastEveryStep(normalizer=workspace_normalizer(), config=config, action_dim=4)
     camera = Camera.look_at(eye=(0.5, 0.0, 1.2), target=(0.5, 0.0, 0.0), up=(1.0, 0.0, 0.0),
                             fovy_deg=60.0, height=image_size, width=image_size)
     return Runner(policy=policy, params=policy.init(jax.random.key(0))), camera
@@ -74,10 +90,11 @@ def observation(image_size: int, rng: jax.Array) -> dict:
     return obs
 
 
-def replanning_state(variant: str, sampler: str, dtype: str, image_size: int, cast_once: bool = True):
+def replanning_state(variant: str, sampler: str, dtype: str, image_size: int, cast_once: bool = True,
+                     unroll: int = 1):
     """(runner, state, obs): the policy with random weights in a state mid-episode (100 trace
     points) that re-plans at its next step, and an observation for that step."""
-    runner, camera = make_runner(variant, sampler, dtype, image_size, cast_once)
+    runner, camera = make_runner(variant, sampler, dtype, image_size, cast_once, unroll)
     state = runner.init(camera, EPISODE_STEPS)
     obs = observation(image_size, jax.random.key(1))
     warm = jax.jit(lambda r, s, o: r.frame(s, o)[1])
@@ -90,13 +107,14 @@ replanning_step = jax.jit(lambda runner, state, obs, rng: runner.step(state, obs
 """One ``Runner.step`` that re-plans, returning the actions."""
 
 
-def bench(variant: str, sampler: str, dtype: str, args, cast_once: bool = True) -> dict:
-    runner, state, obs = replanning_state(variant, sampler, dtype, args.image_size, cast_once)
+def bench(variant: str, sampler: str, dtype: str, args, cast_once: bool = True, unroll: int = 1) -> dict:
+    runner, state, obs = replanning_state(variant, sampler, dtype, args.image_size, cast_once, unroll)
     step = replanning_step
     frame = jax.jit(lambda r, s, o: r.frame(s, o)[0])
     rng = jax.random.key(2)
     row = {"variant": variant, "sampler": sampler, "dtype": dtype, "image_size": args.image_size,
-           "weights_cast": None if dtype == "float32" else "once" if cast_once else "every step"}
+           "weights_cast": None if dtype == "float32" else "once" if cast_once else "every step",
+           "unroll": unroll}
     row["compile_s"] = compile_seconds(lambda: step(runner, state, obs, rng))
     row["chunk_ms"] = 1e3 * time_call(lambda: step(runner, state, obs, rng), args.rounds)["median"]
     compile_seconds(lambda: frame(runner, state, obs))
@@ -106,16 +124,17 @@ def bench(variant: str, sampler: str, dtype: str, args, cast_once: bool = True) 
 
 def format_table(rows: list[dict]) -> str:
     def config(r):
-        return r["sampler"], r["dtype"], r["weights_cast"]
+        return r["sampler"], r["dtype"], r["weights_cast"], r.get("unroll", 1)
 
     dp = {config(r): r["chunk_ms"] for r in rows if r["variant"] == "dp"}
-    lines = ["| variant | sampler | dtype | weights cast | chunk ms | trace update ms | vs dp | compile s |",
-             "|---|---|---|---|---:|---:|---:|---:|"]
+    lines = ["| variant | sampler | dtype | weights cast | unroll | chunk ms | trace update ms | vs dp "
+             "| compile s |",
+             "|---|---|---|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         base = dp.get(config(r))
         overhead = f"{100 * (r['chunk_ms'] / base - 1):+.1f} %" if base and r["variant"] != "dp" else ""
         lines.append(f"| {r['variant']} | {r['sampler']} | {r['dtype']} | {r['weights_cast'] or '-'} "
-                     f"| {r['chunk_ms']:.2f} "
+                     f"| {r.get('unroll', 1)} | {r['chunk_ms']:.2f} "
                      f"| {r['trace_update_ms']:.3f} | {overhead} | {r['compile_s']:.1f} |")
     return "\n".join(lines)
 
@@ -131,6 +150,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--cast-every-step", action="store_true",
                         help="also time each bfloat16 configuration with the float32 weights cast "
                              "by the layers at every denoising step (the cast-once rows' baseline)")
+    parser.add_argument("--unroll", nargs="+", type=int, default=[1], metavar="STEPS",
+                        help="denoising steps per iteration of the sampling loop, one row per value "
+                             "(default: 1, a loop)")
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
@@ -147,10 +169,12 @@ def main(argv=None) -> None:
     rows = []
     for dtype in args.dtypes:
         for sampler in args.samplers:
-            casts = (True, False) if dtype == "bfloat16" and args.cast_every_step else (True,)
-            for cast_once in casts:
+            runs = [(True, unroll) for unroll in args.unroll]
+            if dtype == "bfloat16" and args.cast_every_step:
+                runs.append((False, 1))
+            for cast_once, unroll in runs:
                 for variant in args.variants:
-                    rows.append(bench(variant, sampler, dtype, args, cast_once))
+                    rows.append(bench(variant, sampler, dtype, args, cast_once, unroll))
                     print(format_table(rows[-1:]).splitlines()[-1], flush=True)
                     save_rows(meta, rows, args.json)
     report(format_table(rows), meta, rows, args.json)

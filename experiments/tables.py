@@ -164,7 +164,8 @@ def read_benchmarks(folder: str) -> dict[str, list[dict]]:
             groups: dict[str, dict] = {}
             for row in data["rows"]:
                 cast = f", weights cast {row['weights_cast']}" if row.get("weights_cast") else ""
-                setting = (f"{data['meta']['device']}, {row['sampler']}, {row['dtype']}{cast}, "
+                unrolled = f", {row['unroll']} steps per loop iteration" if row.get("unroll", 1) != 1 else ""
+                setting = (f"{data['meta']['device']}, {row['sampler']}, {row['dtype']}{cast}{unrolled}, "
                            f"{row['image_size']} px")
                 groups.setdefault(setting, {})[row["variant"]] = row["chunk_ms"]
             found["inference"] += [{"source": source, "setting": s, "values": v} for s, v in groups.items()]

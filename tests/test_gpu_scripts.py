@@ -130,7 +130,7 @@ def test_every_part_of_the_gpu_suite_passes_its_benches_options_they_accept(tmp_
     assert module == "benchmarks.eval_bench" and evaluation.seeds == [24, 256]
     assert [pathlib.Path(args.json).name for _, args in benches["graphs"]] == [
         "infer_gpu_graphs_default.json", "infer_gpu_graphs_off.json", "infer_gpu_graphs_loops.json"]
-    assert all(args.variants == ["dp", "tfdp"] and args.samplers == ["ddim"]
+    assert all(args.variants == ["tfdp"] and args.samplers == ["ddim"] and args.unroll == [1, 10]
                for _, args in benches["graphs"])
 
 
