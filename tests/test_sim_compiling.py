@@ -72,7 +72,11 @@ def test_inside_another_program_the_outer_compilation_decides(env):
 
 def test_a_looped_program_steps_the_env_as_the_unrolled_one(env):
     key = jax.random.PRNGKey(4)
-    state, plan = jax.jit(lambda k: demos.expert_start(env, k))(key)
+    # ``demos.expert_start(env, key)`` in two programs: the env's reset, which is the program
+    # test_sim_place_cube compiles (a reset depends on neither the image size nor the control step),
+    # then the expert's plan
+    state = jax.jit(env.reset)(demos.episode_reset_key(key))
+    plan = jax.jit(env.expert_plan)(state, jax.random.split(key)[1])
     # the expert's first steps, the gripper opening: the arm moves while the cube lies in contact
     actions = demos.plan_actions(plan, CONTROL_STEPS).at[:, 3].set(0.0)
 

@@ -275,7 +275,8 @@ def keyboard_views():
         def look(key):
             state = env.reset(key)
             return [env.render(state, env.camera(state, n)) for n in env.camera_names]
-        return jax.device_get(jax.jit(look)(jax.random.PRNGKey(0))), jax.device_get(jax.jit(look)(jax.random.PRNGKey(1)))
+        look = jax.jit(look)  # one trace for both keys
+        return jax.device_get(look(jax.random.PRNGKey(0))), jax.device_get(look(jax.random.PRNGKey(1)))
 
     first, second = (make_env("keyboard", image_size=IMAGE, disturbance=LEVEL) for _ in range(2))
     clean = make_env("keyboard", image_size=IMAGE)

@@ -27,6 +27,12 @@ def env():
 
 
 @pytest.fixture(scope="module")
+def reset(env):
+    """The env's jitted reset: one traced and compiled program for the file's tests."""
+    return jax.jit(env.reset)
+
+
+@pytest.fixture(scope="module")
 def keys():
     return jax.random.split(jax.random.PRNGKey(0), SEEDS)
 
@@ -62,16 +68,17 @@ def test_successful_episodes_pressed_exactly_space_delete_space(env, batch):
     assert np.all(final["metrics"]["physics_nan"] == 0) and np.all(final["metrics"]["action_nan"] == 0)
 
 
-def test_keyboard_pose_is_randomised_within_bounds(env, keys):
-    infos = jax.device_get(jax.vmap(lambda k: env.reset(k).info)(keys))
+def test_keyboard_pose_is_randomised_within_bounds(reset, keys):
+    # one compiled reset per key (batched resets are compared with single ones in test_sim_tasks)
+    infos = jax.tree.map(lambda *xs: np.stack(xs), *[jax.device_get(reset(k).info) for k in keys])
     xy, yaw = infos["keyboard_xy"], infos["keyboard_yaw"]
     center = np.asarray(keyboard.KeyboardConfig().keyboard_center)
     assert np.all(np.abs(xy - center) <= 0.02 + 1e-6) and np.std(xy[:, 0]) > 0.005
     assert np.all(np.abs(yaw) <= np.deg2rad(5) + 1e-6) and np.std(yaw) > 0.01
 
 
-def test_projected_tcp_lands_on_a_gripper_pixel(env):
-    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
+def test_projected_tcp_lands_on_a_gripper_pixel(env, reset):
+    state = reset(jax.random.PRNGKey(3))
     # the hand and fingers, and the wrist link that covers them seen from straight above
     names = fr3.GRIPPER_GEOMS + ("link7_housing", "link7_shell")
     gripper = {env.mj_model.geom(n).id for n in names}
@@ -107,15 +114,15 @@ def _press_script(env, state, key_order):
 
 
 @pytest.mark.parametrize("order, code", [((2,), [2]), ((1, 0), [1, 0]), ((0, 1, 0, 0), [0, 1, 0, 0])])
-def test_wrong_presses_fail_the_episode(env, single_rollout, order, code):
-    state = jax.jit(env.reset)(jax.random.PRNGKey(5))
+def test_wrong_presses_fail_the_episode(env, reset, single_rollout, order, code):
+    state = reset(jax.random.PRNGKey(5))
     final, _ = single_rollout(state, _press_script(env, state, order))
     assert bool(final["failed"]) and not bool(final["success"])
     np.testing.assert_array_equal(final["events"][: len(code)], code)
 
 
-def test_nan_and_out_of_box_actions_are_held_clipped_and_counted(env, single_rollout):
-    state = jax.jit(env.reset)(jax.random.PRNGKey(6))
+def test_nan_and_out_of_box_actions_are_held_clipped_and_counted(env, reset, single_rollout):
+    state = reset(jax.random.PRNGKey(6))
     target = np.array([0.45, 0.1, 0.25, 1.0], np.float32)
     actions = np.tile(target, (env.max_steps, 1))
     actions[40:45] = np.nan
