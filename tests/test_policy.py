@@ -88,18 +88,21 @@ def test_ee_pos_history_moves_trace_variants_but_not_dp(dataset):
     ee_pos = dataset.ee_pos[start:start + 10]
     other = ee_pos.at[:4].add(jnp.array([0.08, -0.05, 0.0]))
     images = dataset.images["global"][start:start + 10]
+    windows = {}  # the two demos' observation windows at t, the same for every variant
+    for name, path in (("a", ee_pos), ("b", other)):
+        trace, focused = render_episode_views(camera, path, images, SMOKE.rendering)
+        obs = slice(t - 2, t + 1)
+        window = {"global": images[obs], "side": dataset.images["side"][obs],
+                  "wrist": dataset.images["wrist"][obs], "trace": trace[obs],
+                  "focused_global": focused[obs], "ee_pos": path[obs]}
+        windows[name] = {k: (v[None, :, :29, :29] if v.ndim == 4 else v[None]) for k, v in window.items()}
     features = {}
     for variant in ("dp", "tfdp_trace", "tfdp"):
         policy = Policy.for_dataset(dataclasses.replace(SMOKE, variant=variant), dataset)
         params = policy.init(jax.random.PRNGKey(1))
-        for name, path in (("a", ee_pos), ("b", other)):
-            trace, focused = render_episode_views(camera, path, images, SMOKE.rendering)
-            obs = slice(t - 2, t + 1)
-            window = {"global": images[obs], "side": dataset.images["side"][obs],
-                      "wrist": dataset.images["wrist"][obs], "trace": trace[obs],
-                      "focused_global": focused[obs], "ee_pos": path[obs]}
-            window = {k: (v[None, :, :29, :29] if v.ndim == 4 else v[None]) for k, v in window.items()}
-            features[variant, name] = np.asarray(policy.encode(params, window))
+        encode = jax.jit(policy.encode)  # the program of test_each_variant_encodes_exactly_its_streams
+        for name, window in windows.items():
+            features[variant, name] = np.asarray(encode(params, window))
     np.testing.assert_array_equal(features["dp", "a"], features["dp", "b"])
     for variant in ("tfdp_trace", "tfdp"):
         assert not np.allclose(features[variant, "a"], features[variant, "b"], atol=1e-6)
