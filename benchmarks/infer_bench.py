@@ -156,7 +156,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if min(args.unroll) < 1:
+        parser.error(f"--unroll: steps per loop iteration must be positive, got {args.unroll}")
+    return args
 
 
 def main(argv=None) -> None:

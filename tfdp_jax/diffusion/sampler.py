@@ -46,8 +46,8 @@ def make_sampler(
       num_inference_steps: sampling steps; None means K for "ddpm" and 10 for "ddim" and "flow".
       clip_sample: clip x0 estimates (ddpm, ddim) or the final sample (flow) to [-1, 1].
       unroll: denoising steps per iteration of the sampling loop (1; the samplers' ``unroll``).
-        Fully unrolled, a many-step sampler whose steps are all elementwise can exhaust the
-        compiler's memory: DDPM-100 with a closed-form denoiser took 22 GB on the CPU.
+        Fully unrolled, a many-step sampler whose denoiser is a few elementwise operations can
+        exhaust the compiler's memory (``benchmarks/RESULTS.md``); meant for few-step samplers.
       **options: for "ddpm", beta_schedule: "squared_cosine" (the default), "linear", or a
         `NoiseSchedule` of K steps. For "ddim", beta_schedule, eta (0.0) and timestep_spacing
         ("leading", the default, or "trailing"). For "flow", integrator ("euler" or "heun").
