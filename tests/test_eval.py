@@ -10,6 +10,7 @@ import dataclasses
 import errno
 import json
 import os
+import re
 import sys
 
 import jax
@@ -458,6 +459,17 @@ class ConstantRunner:
         return self.action, state
 
 
+DEBUG_TABLES = ("FileNames", "FunctionNames", "FileLocations", "StackFrames")
+
+
+def program_text(compiled) -> str:
+    """A compiled program's HLO without its source locations (the debug tables and each
+    instruction's metadata), which differ between a fresh compile and one the persistent
+    cache returns (the same program, its tables in another order)."""
+    blocks = [b for b in compiled.as_text().split("\n\n") if b.split("\n", 1)[0] not in DEBUG_TABLES]
+    return re.sub(r", metadata=\{[^}]*\}", "", "\n\n".join(blocks))
+
+
 def test_trained_and_restored_parameters_share_one_compiled_evaluation():
     """Parameters as training leaves them (indexed out of a pmap: a one-device mesh) and as a
     checkpoint restores them (one device) compile to one program, which runs with either."""
@@ -466,7 +478,7 @@ def test_trained_and_restored_parameters_share_one_compiled_evaluation():
     restored = jax.device_put(action, jax.local_devices()[0])
     assert pmapped.sharding != restored.sharding
     evaluations = [compile_evaluation(CountingEnv(), ConstantRunner(a), 2) for a in (pmapped, restored)]
-    assert evaluations[0].compiled.as_text() == evaluations[1].compiled.as_text()
+    assert program_text(evaluations[0].compiled) == program_text(evaluations[1].compiled)
     for evaluation in evaluations:
         for a in (pmapped, restored):
             rollouts = evaluation(ConstantRunner(a), [0, 1])
