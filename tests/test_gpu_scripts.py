@@ -25,11 +25,12 @@ REPLICATE = REPO / "experiments" / "replicate_gpu.sh"
 
 def _run_script(tmp_path, *args, env=None, script=SCRIPT):
     """Runs ``script`` in ``tmp_path`` with a ``python`` that appends its argv (as JSON) to
-    ``commands.jsonl``; returns the recorded argv lists."""
+    ``commands.jsonl`` and its ``XLA_FLAGS`` to ``xla_flags.txt``; returns the recorded argv lists."""
     shim = tmp_path / "bin" / "python"
     shim.parent.mkdir(exist_ok=True)
     shim.write_text(f"#!/bin/sh\nexec {shlex.quote(sys.executable)} -c "
-                    "'import json, sys; open(\"commands.jsonl\", \"a\").write(json.dumps(sys.argv[1:]) + \"\\n\")' "
+                    "'import json, os, sys; open(\"commands.jsonl\", \"a\").write(json.dumps(sys.argv[1:]) + \"\\n\"); "
+                    "open(\"xla_flags.txt\", \"a\").write(os.environ.get(\"XLA_FLAGS\", \"\") + \"\\n\")' "
                     '"$@"\n')
     shim.chmod(0o755)
     environ = {name: value for name, value in os.environ.items() if name != "EVAL_SEEDS"}
@@ -137,16 +138,9 @@ def test_every_part_of_the_gpu_suite_passes_its_benches_options_they_accept(tmp_
 def test_the_graphs_part_runs_each_command_buffer_setting_in_its_own_process(tmp_path):
     """XLA reads XLA_FLAGS once, when a process starts its backend: each setting is one bench
     process, the caller's own flags kept before it."""
-    shim = tmp_path / "bin" / "python"
-    shim.parent.mkdir()
-    shim.write_text(f"#!/bin/sh\nexec {shlex.quote(sys.executable)} -c "
-                    "'import os; open(\"flags.txt\", \"a\").write(os.environ[\"XLA_FLAGS\"] + \"\\n\")'\n")
-    shim.chmod(0o755)
-    environ = {**os.environ, "PATH": f"{shim.parent}{os.pathsep}{os.environ['PATH']}",
-               "XLA_FLAGS": "--xla_dump_to=dumps"}
-    subprocess.run(["bash", str(SUITE), str(tmp_path / "out"), "graphs"], cwd=tmp_path, env=environ,
-                   check=True, timeout=60, capture_output=True)
-    default, off, loops = (tmp_path / "flags.txt").read_text().splitlines()
+    _run_script(tmp_path, str(tmp_path / "out"), "graphs", env={"XLA_FLAGS": "--xla_dump_to=dumps"},
+                script=SUITE)
+    default, off, loops = (tmp_path / "xla_flags.txt").read_text().splitlines()
     assert default == "--xla_dump_to=dumps"
     assert off == "--xla_dump_to=dumps --xla_gpu_enable_command_buffer="
     kinds = loops.split("--xla_gpu_enable_command_buffer=")[1].split()[0].split(",")
