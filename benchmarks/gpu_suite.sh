@@ -35,7 +35,7 @@ bench() {  # bench SECONDS NAME MODULE ARGS...
   shift 3
   echo "== $name ($seconds s max): python -m benchmarks.$module $*"
   timeout "$seconds" python -m "benchmarks.$module" "$@" --json "$out/$name.json" 2>&1 \
-    | grep -v -e 'warp' | tee "$out/$name.log"
+    | grep -v -e '^Failed to import \(mujoco_\)\?warp' | tee "$out/$name.log"
 }
 
 case $part in

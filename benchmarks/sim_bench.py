@@ -3,7 +3,7 @@
 Usage (from the repository root; runs unchanged on CPU and GPU):
 
     python -m benchmarks.sim_bench [--batches 1,64,1024] [--image-size 128] [--steps 10]
-                                   [--cases physics,control] [--quick] [--json FILE]
+                                   [--cases physics control ...] [--quick] [--json FILE]
 
 For each batch B (envs vmapped in one jitted call):
 - ``physics``: a ``lax.scan`` of ``steps * substeps`` raw ``mjx.step`` calls on the keyboard
@@ -20,8 +20,8 @@ For each batch B (envs vmapped in one jitted call):
   target; reports control steps per second summed over the batch (and frames = 3 x that).
 Times are the median wall time per call after compilation (``benchmarks.timing``); the first
 call's time (compile + run) is reported too. ``--cases`` keeps only the rows named (e.g.
-``physics,control``: the batch-1 diagnostics cost two minutes of compiling on a GPU). ``--quick`` (for a small CPU) uses batches 1 and 8,
-and 5 control steps.
+``--cases physics control``: the batch-1 diagnostics cost two minutes of compiling on a GPU).
+``--quick`` (for a small CPU) uses batches 1 and 8, and 5 control steps.
 """
 
 from __future__ import annotations
@@ -98,7 +98,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--batches", default="1,64,1024")
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--steps", type=int, default=10, help="control steps per timed call")
-    parser.add_argument("--cases", help="comma-separated rows to run (default: all): " + ", ".join(CASES))
+    parser.add_argument("--cases", nargs="+", choices=CASES, default=CASES, metavar="CASE",
+                        help="the rows to run (default: all): " + "; ".join(CASES))
     parser.add_argument("--quick", action="store_true", help="batches 1,8 and 5 control steps")
     parser.add_argument("--json", help="write the results here")
     return parser.parse_args(argv)
@@ -106,10 +107,6 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> None:
     args = parse_args(argv)
-    wanted = CASES if args.cases is None else args.cases.split(",")
-    unknown = sorted(set(wanted) - set(CASES))
-    if unknown:
-        raise SystemExit(f"sim_bench: unknown --cases {', '.join(unknown)} (known: {', '.join(CASES)})")
     batches = [1, 8] if args.quick else [int(b) for b in args.batches.split(",")]
     steps = 5 if args.quick else args.steps
 
@@ -132,7 +129,7 @@ def main(argv=None) -> None:
                 ("looped, LICM off", functools.partial(nested_physics_call, unroll=False,
                                                        jit=compiling.jit), steps * env.substeps),
             ]
-        for what, make, per_call in [case for case in cases if case[0] in wanted]:
+        for what, make, per_call in [case for case in cases if case[0] in args.cases]:
             call = make(env, batch, per_call)
             first = compile_seconds(call)
             timing = time_call(call, rounds=3, min_round_seconds=0.5)

@@ -147,6 +147,22 @@ def test_the_graphs_part_runs_each_command_buffer_setting_in_its_own_process(tmp
     assert {"WHILE", "CONDITIONAL", "FUSION"} <= set(kinds) and loops.startswith("--xla_dump_to=dumps ")
 
 
+def test_the_suite_logs_drop_the_warp_import_notices_but_keep_kernel_names_with_warp_in_them(tmp_path):
+    """MuJoCo prints "Failed to import warp" at import; a profile's kernel names hold
+    "warpgroupsize", and its log must keep them."""
+    shim = tmp_path / "bin" / "python"
+    shim.parent.mkdir()
+    shim.write_text("#!/bin/sh\necho 'Failed to import warp: No module named warp'\n"
+                    "echo 'Failed to import mujoco_warp: No module named warp'\n"
+                    "echo '| cudnn-conv.1 | sm90_xmma_wgrad_warpgroupsize1x1x1 |'\n")
+    shim.chmod(0o755)
+    environ = dict(os.environ, PATH=f"{shim.parent}{os.pathsep}{os.environ['PATH']}")
+    subprocess.run(["bash", str(SUITE), str(tmp_path / "out"), "profile"], cwd=tmp_path, env=environ,
+                   check=True, timeout=60)
+    log = (tmp_path / "out" / "profile_gpu.log").read_text().splitlines()
+    assert log == ["| cudnn-conv.1 | sm90_xmma_wgrad_warpgroupsize1x1x1 |"]
+
+
 def test_an_unknown_gpu_suite_part_is_refused_with_the_known_ones(tmp_path):
     result = subprocess.run(["bash", str(SUITE), str(tmp_path), "everything"], capture_output=True,
                             text=True, timeout=60)
