@@ -2,7 +2,10 @@
 
 For each image size S x S, trace length T and batch B it times, in microseconds per frame:
   naive       the paper's sum written literally in JAX: T·H·W exponentials, summed over T;
-  separable   ``gaussian_field``: Gyᵀ diag(valid) Gx, T·(H + W) exponentials and a matmul;
+  separable   ``gaussian_field``: Gyᵀ diag(valid) Gx, T·(H + W) exponentials and a matmul
+              at ``Precision.HIGHEST`` (float32, its default);
+  tf32        the same at ``Precision.DEFAULT`` (TF32 on a GPU, plain float32 on a CPU), with
+              its largest error relative to the field's maximum, ``tf32_max_rel_error``;
   accumulate  one ``accumulate_field`` step (add one point; what online inference does);
   numpy       the naive sum in vectorised NumPy float32, one frame at a time (for scale).
 Every JAX function is jitted and vmapped over the batch (the naive one maps over the batch in
@@ -71,6 +74,10 @@ def bench_config(size, points, batch, args, rng):
     field = functools.partial(gaussian_field, height=size, width=size, sigma=SIGMA)
     separable = jax.jit(jax.vmap(field))
     row["separable_us"] = time_it("separable", lambda: separable(uv_d, valid_d))
+    tf32 = jax.jit(jax.vmap(functools.partial(field, precision=jax.lax.Precision.DEFAULT)))
+    row["tf32_us"] = time_it("tf32", lambda: tf32(uv_d, valid_d))
+    exact = separable(uv_d, valid_d)
+    row["tf32_max_rel_error"] = float(jnp.max(jnp.abs(tf32(uv_d, valid_d) - exact)) / jnp.max(exact))
 
     step = jax.jit(jax.vmap(functools.partial(accumulate_field, sigma=SIGMA)))
     fields = jnp.zeros((batch, size, size), jnp.float32)
@@ -97,14 +104,15 @@ def bench_config(size, points, batch, args, rng):
 
 def format_table(rows) -> str:
     cell = lambda x, fmt: "-" if x is None else format(x, fmt)
-    lines = ["| size | T | batch | naive µs | separable µs | accumulate µs | numpy µs "
+    lines = ["| size | T | batch | naive µs | separable µs | tf32 µs (error) | accumulate µs | numpy µs "
              "| naive / separable | 1.2 ms / separable |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         numpy_cell = "-" if r["batch"] != 1 else cell(r["numpy_us"], ".1f")
         lines.append(
             f"| {r['size']} | {r['points']} | {r['batch']} | {cell(r['naive_us'], '.1f')} "
-            f"| {r['separable_us']:.1f} | {r['accumulate_us']:.2f} | {numpy_cell} "
+            f"| {r['separable_us']:.1f} | {r['tf32_us']:.1f} ({r['tf32_max_rel_error']:.0e}) "
+            f"| {r['accumulate_us']:.2f} | {numpy_cell} "
             f"| {cell(r['speedup_vs_naive'], '.1f')} | {cell(r['speedup_vs_paper'], '.1f')} |")
     return "\n".join(lines)
 
