@@ -6,7 +6,7 @@ import datetime
 import os
 import statistics
 import time
-from typing import Callable
+from collections.abc import Callable, Sequence
 
 import jax
 
@@ -32,6 +32,37 @@ def time_call(call: Callable[[], object], rounds: int = 5, min_round_seconds: fl
         jax.block_until_ready(out)
         seconds.append((time.perf_counter() - start) / calls)
     return {"best": min(seconds), "median": statistics.median(seconds), "rounds": seconds}
+
+
+def time_interleaved(calls: Sequence[Callable[[], object]], rounds: int = 5,
+                     min_round_seconds: float = 0.2) -> list[dict]:
+    """Times several compiled calls in alternating rounds: round r times ``calls[0]``, then
+    ``calls[1]``, ..., each as one round of ``time_call``, so that a drift of the machine's speed
+    during the run reaches every call alike, and two calls compare round by round
+    (``paired_ratio``). Returns, per call, what ``time_call`` returns."""
+    counts = []
+    for call in calls:
+        start = time.perf_counter()
+        jax.block_until_ready(call())
+        counts.append(max(1, int(min_round_seconds / max(time.perf_counter() - start, 1e-9))))
+    seconds = [[] for _ in calls]
+    for _ in range(rounds):
+        for call, count, times in zip(calls, counts, seconds):
+            start = time.perf_counter()
+            for _ in range(count):
+                out = call()
+            jax.block_until_ready(out)
+            times.append((time.perf_counter() - start) / count)
+    return [{"best": min(s), "median": statistics.median(s), "rounds": s} for s in seconds]
+
+
+def paired_ratio(rounds: Sequence[float], baseline_rounds: Sequence[float]) -> float:
+    """The median over rounds r of ``rounds[r] / baseline_rounds[r]``: two interleaved calls'
+    ratio (``time_interleaved``), each round's pair timed back to back."""
+    if len(rounds) != len(baseline_rounds) or not rounds:
+        raise ValueError(f"paired rounds must be as many and at least one, got {len(rounds)} "
+                         f"and {len(baseline_rounds)}")
+    return statistics.median(a / b for a, b in zip(rounds, baseline_rounds))
 
 
 def compile_seconds(call: Callable[[], object]) -> float:
