@@ -152,9 +152,11 @@ def table_q4(results: Mapping[str, dict], tasks: Sequence[str]) -> str:
 def read_benchmarks(folder: str) -> dict[str, list[dict]]:
     """The efficiency measurements in the benchmark JSON files of ``folder``:
     {'inference': [...], 'training_memory': [...]}, each item {'source': file name, 'setting':
-    words, 'values': {variant: chunk ms | step MiB}}. infer_bench files ({'meta', 'rows'}) give
-    chunk_ms per (sampler, dtype, image size); train_bench files ({'config', 'results'}) give
-    XLA's peak bytes of the compiled step (step_bytes) where they recorded it."""
+    words, 'values': {variant: chunk ms | step MiB}, 'vs_dp': {variant: ratio - 1}}. infer_bench
+    files ({'meta', 'rows'}) give chunk_ms per (sampler, dtype, image size), and where a row has
+    it its ``vs_dp``, the median ratio of rounds timed alternately with dp's, which the table
+    then quotes instead of the ratio of the medians; train_bench files ({'config', 'results'})
+    give XLA's peak bytes of the compiled step (step_bytes) where they recorded it."""
     found: dict[str, list[dict]] = {"inference": [], "training_memory": []}
     for path in sorted(glob.glob(os.path.join(folder, "*.json"))):
         with open(path) as f:
@@ -162,13 +164,17 @@ def read_benchmarks(folder: str) -> dict[str, list[dict]]:
         source = os.path.basename(path)
         if data.get("meta", {}).get("benchmark") == "infer_bench":
             groups: dict[str, dict] = {}
+            paired: dict[str, dict] = {}
             for row in data["rows"]:
                 cast = f", weights cast {row['weights_cast']}" if row.get("weights_cast") else ""
                 unrolled = f", {row['unroll']} steps per loop iteration" if row.get("unroll", 1) != 1 else ""
                 setting = (f"{data['meta']['device']}, {row['sampler']}, {row['dtype']}{cast}{unrolled}, "
                            f"{row['image_size']} px")
                 groups.setdefault(setting, {})[row["variant"]] = row["chunk_ms"]
-            found["inference"] += [{"source": source, "setting": s, "values": v} for s, v in groups.items()]
+                if row.get("vs_dp") is not None:
+                    paired.setdefault(setting, {})[row["variant"]] = row["vs_dp"]
+            found["inference"] += [{"source": source, "setting": s, "values": v, "vs_dp": paired.get(s, {})}
+                                   for s, v in groups.items()]
         elif "config" in data and "results" in data:
             values = {row["variant"]: row["step_bytes"] / 2**20 for row in data["results"]
                       if isinstance(row.get("step_bytes"), (int, float))}
@@ -180,11 +186,13 @@ def read_benchmarks(folder: str) -> dict[str, list[dict]]:
     return found
 
 
-def _measured(values: dict, variant: str, unit: str, digits: int) -> str:
+def _measured(values: dict, variant: str, unit: str, digits: int, vs_dp: Mapping[str, float]) -> str:
     if variant not in values:
         return NOT_MEASURED
     text = f"{values[variant]:,.{digits}f} {unit}"
-    if variant != "dp" and "dp" in values:
+    if variant in vs_dp:
+        text += f" ({100 * vs_dp[variant]:+.1f} %, paired)"
+    elif variant != "dp" and "dp" in values:
         text += f" ({100 * (values[variant] / values['dp'] - 1):+.1f} %)"
     return text
 
@@ -198,7 +206,8 @@ def _q3_part(title: str, rows: list[dict], paper: dict, unit: str, digits: int) 
              f"| paper ({PAPER_Q3['device']}), vs DP | " + " | ".join(paper_cells) + " |"]
     for row in rows:
         lines.append(f"| ours: {row['setting']} ({row['source']}) | "
-                     + " | ".join(_measured(row["values"], v, unit, digits) for v in variants) + " |")
+                     + " | ".join(_measured(row["values"], v, unit, digits, row.get("vs_dp", {}))
+                                  for v in variants) + " |")
     if not rows:
         lines.append("| ours | " + " | ".join([NOT_MEASURED] * len(variants)) + " |")
     return lines

@@ -127,6 +127,13 @@ def test_q3_reads_benchmark_json_and_says_not_measured_without_it(tmp_path):
             "not measured | not measured | 8.50 ms (+6.2 %) |") in lines
     assert ("| ours: GPU X, ddim, bfloat16, weights cast every step, 128 px (infer.json) | 12.00 ms | "
             "not measured | not measured | 13.00 ms (+8.3 %) |") in lines
+    # a row timed in rounds alternating with dp's (infer_bench's vs_dp) is quoted by its paired
+    # ratio, not by the ratio of the two medians
+    paired = [dict(row, vs_dp=0.02 if row["variant"] == "tfdp" else None) for row in cast]
+    (tmp_path / "infer.json").write_text(json.dumps({**infer, "rows": paired}))
+    lines = tables.table_q3(tables.read_benchmarks(str(tmp_path)), "b").splitlines()
+    assert ("| ours: GPU X, ddim, bfloat16, weights cast once, 128 px (infer.json) | 8.00 ms | "
+            "not measured | not measured | 8.50 ms (+2.0 %, paired) |") in lines
 
 
 # ---------------------------------------------------------------- the command
