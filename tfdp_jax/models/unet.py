@@ -33,6 +33,10 @@ parameters stay float32, GroupNorm runs in float32 (``norm.py``) and so does the
 projection, so the output is float32. Every layer casts its float32 weights to ``dtype`` when it
 is called, so a sampler's loop would cast all of them again at every denoising step;
 ``cast_weights`` does it once, beforehand, with bit-identical outputs.
+
+``conv_impl`` picks how every convolution computes (``conv1d.py``): "xla", XLA's convolution, or
+"matmul", im2col matmuls. The parameters are the same either way (flax's ``nn.Conv`` /
+``nn.ConvTranspose``'s, under the same names), so one parameter tree serves both.
 """
 
 from collections.abc import Sequence
@@ -42,6 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tfdp_jax.models.conv1d import Conv1d, ConvTranspose1d
 from tfdp_jax.models.embedding import CONTINUOUS_TIME_SCALE, StepEncoder
 from tfdp_jax.models.norm import group_norm_by_count
 
@@ -80,11 +85,13 @@ class Conv1dBlock(nn.Module):
     kernel_size: int
     n_groups: int
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         pad = self.kernel_size // 2
-        x = nn.Conv(self.features, (self.kernel_size,), padding=((pad, pad),), dtype=self.dtype, name="conv")(x)
+        x = Conv1d(self.features, self.kernel_size, padding=(pad, pad), dtype=self.dtype, impl=self.conv_impl,
+                   name="conv")(x)
         return jax.nn.mish(group_norm_by_count(self.n_groups, "norm")(x))
 
 
@@ -109,19 +116,21 @@ class ConditionalResidualBlock1D(nn.Module):
     n_groups: int
     dtype: jnp.dtype = jnp.float32
     condition_width: int = 0
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, x: jax.Array, step: jax.Array, condition_film: jax.Array | None = None) -> jax.Array:
-        y = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, name="block0")(x)
+        block = (self.features, self.kernel_size, self.n_groups, self.dtype, self.conv_impl)
+        y = Conv1dBlock(*block, name="block0")(x)
         film = nn.Dense(2 * self.features, dtype=self.dtype, kernel_init=split_film_init(self.condition_width),
                         name="film")(jax.nn.mish(step)).astype(jnp.float32)
         if condition_film is not None:
             film = film + condition_film.astype(jnp.float32)
         scale, bias = jnp.split(film[:, None, :], 2, axis=-1)
-        y = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, name="block1")(scale * y + bias)
+        y = Conv1dBlock(*block, name="block1")(scale * y + bias)
         shortcut = x
         if x.shape[-1] != self.features:
-            shortcut = nn.Conv(self.features, (1,), dtype=self.dtype, name="shortcut")(x)
+            shortcut = Conv1d(self.features, 1, dtype=self.dtype, impl=self.conv_impl, name="shortcut")(x)
         return y + shortcut.astype(jnp.float32)
 
 
@@ -140,6 +149,8 @@ class ConditionalUnet1D(nn.Module):
       continuous_time_scale: float t in [0, 1] is embedded as t * scale; integer steps as they
         are (``embedding.py``).
       dtype: computation dtype (float32 or bfloat16).
+      conv_impl: how the convolutions compute, "xla" or "matmul" (``conv1d.IMPLS``); the same
+        parameters either way.
     """
 
     down_dims: Sequence[int] = (512, 1024, 2048)
@@ -148,6 +159,7 @@ class ConditionalUnet1D(nn.Module):
     step_embed_dim: int = 128
     continuous_time_scale: float = CONTINUOUS_TIME_SCALE
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"
 
     @property
     def film_widths(self) -> tuple[int, ...]:
@@ -183,7 +195,7 @@ class ConditionalUnet1D(nn.Module):
 
         def residual(width, name):
             return ConditionalResidualBlock1D(width, self.kernel_size, self.n_groups, self.dtype,
-                                              condition_width, name=name)
+                                              condition_width, self.conv_impl, name=name)
 
         timesteps = jnp.broadcast_to(jnp.asarray(timesteps), (batch,))
         step = StepEncoder(self.step_embed_dim, self.continuous_time_scale, self.dtype, name="step_encoder")(timesteps)
@@ -197,16 +209,19 @@ class ConditionalUnet1D(nn.Module):
             if level > 0:
                 skips.append(x)
             if level < levels - 1:
-                x = nn.Conv(width, (3,), strides=(2,), padding=((1, 1),), dtype=self.dtype, name=f"down{level}_downsample")(x)
+                x = Conv1d(width, 3, strides=2, padding=(1, 1), dtype=self.dtype, impl=self.conv_impl,
+                           name=f"down{level}_downsample")(x)
         x = residual(self.down_dims[-1], "mid_res0")(x, step, next(films))
         x = residual(self.down_dims[-1], "mid_res1")(x, step, next(films))
         for level, width in enumerate(reversed(self.down_dims[:-1])):
             x = jnp.concatenate([x.astype(jnp.float32), skips.pop()], axis=-1)
             x = residual(width, f"up{level}_res0")(x, step, next(films))
             x = residual(width, f"up{level}_res1")(x, step, next(films))
-            x = nn.ConvTranspose(width, (4,), strides=(2,), padding=((2, 2),), dtype=self.dtype, name=f"up{level}_upsample")(x)
-        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, self.dtype, name="final_block")(x)
-        return nn.Conv(sample.shape[-1], (1,), dtype=jnp.float32, name=FINAL_CONV)(x)
+            x = ConvTranspose1d(width, 4, strides=2, padding=(2, 2), dtype=self.dtype, impl=self.conv_impl,
+                                name=f"up{level}_upsample")(x)
+        x = Conv1dBlock(self.down_dims[0], self.kernel_size, self.n_groups, self.dtype, self.conv_impl,
+                        name="final_block")(x)
+        return Conv1d(sample.shape[-1], 1, dtype=jnp.float32, impl=self.conv_impl, name=FINAL_CONV)(x)
 
     def _check(self, sample, timesteps, global_cond, conditioning) -> int:
         """Validate the shapes at trace time; return the batch size."""

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from tfdp_jax.data.render import TraceRendering
 from tfdp_jax.diffusion import KINDS
 from tfdp_jax.data import crop_shape
+from tfdp_jax.models.conv1d import IMPLS as CONV_IMPLS
 from tfdp_jax.models.encoder import POOLS
 from tfdp_jax.models.resnet import STAGE_WIDTHS
 
@@ -66,6 +67,8 @@ class PolicyConfig:
         and quick presets shrink them; multiples of 16 for GroupNorm's 16-channel groups).
       ee_pos_widths: the end-effector MLP's layer widths.
       down_dims, kernel_size, n_groups, step_embed_dim: the ConditionalUnet1D.
+      unet_conv_impl: how the UNet's convolutions compute, 'xla' (XLA's convolution) or 'matmul'
+        (im2col matmuls, ``models/conv1d.py``); the same parameters either way.
       dtype: 'float32' or 'bfloat16' computation (parameters stay float32).
     """
 
@@ -89,10 +92,12 @@ class PolicyConfig:
     kernel_size: int = 5
     n_groups: int = 8
     step_embed_dim: int = 128
+    unet_conv_impl: str = "xla"
     dtype: str = "float32"
 
     def __post_init__(self):
-        choices = {"variant": VARIANTS, "sampler": KINDS, "image_pool": POOLS, "dtype": tuple(DTYPES)}
+        choices = {"variant": VARIANTS, "sampler": KINDS, "image_pool": POOLS, "unet_conv_impl": CONV_IMPLS,
+                   "dtype": tuple(DTYPES)}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
