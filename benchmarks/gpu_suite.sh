@@ -4,13 +4,17 @@
 #
 #   bash benchmarks/gpu_suite.sh OUT kernels   # field, infer and sim benches
 #   bash benchmarks/gpu_suite.sh OUT train     # train_bench: 4 variants, batch 32/256, f32/bf16
-#   bash benchmarks/gpu_suite.sh OUT short     # about 6 minutes: the FiLM change (film_bench),
-#                                              # DDIM-10 chunk latency (bfloat16 weights cast
-#                                              # once and at every step), the field at batch 256
+#   bash benchmarks/gpu_suite.sh OUT short     # about 8 minutes: the UNet's convolutions as XLA's
+#                                              # vs as matmuls (conv_bench: a DDIM-10 loop and a
+#                                              # batch-256 forward+backward), the FiLM change
+#                                              # (film_bench), DDIM-10 chunk latency (bfloat16
+#                                              # weights cast once and at every step), the field
+#                                              # at batch 256
 #   bash benchmarks/gpu_suite.sh OUT profile   # about 5 minutes: where a chunk's and a train
 #                                              # step's device time goes, dp and tfdp (profile_bench)
-#   bash benchmarks/gpu_suite.sh OUT latency   # about 9 minutes: short's three benches, then the
-#                                              # profile of tfdp alone (for a call with less time)
+#   bash benchmarks/gpu_suite.sh OUT latency   # about 9 minutes: short's benches but conv_bench,
+#                                              # then the profile of tfdp alone (for a call with
+#                                              # less time)
 #   bash benchmarks/gpu_suite.sh OUT eval      # about 5 minutes: closed-loop evaluation episodes/s
 #                                              # at 24 and 256 seeds (eval_bench)
 #   bash benchmarks/gpu_suite.sh OUT graphs    # about 6 minutes: tfdp's DDIM-10 chunk latency,
@@ -38,6 +42,12 @@ bench() {  # bench SECONDS NAME MODULE ARGS...
     | grep -v -e '^Failed to import \(mujoco_\)\?warp' | tee "$out/$name.log"
 }
 
+latency_benches() {  # short's benches but conv_bench: the first part of latency
+  bench 70 film_gpu film_bench --presets paper --samplers ddim
+  bench 190 infer_gpu_ddim infer_bench --variants dp tfdp --samplers ddim --dtypes float32 bfloat16 --cast-every-step
+  bench 90 field_gpu_b256 field_bench --sizes 128 --points 1000 --batches 256
+}
+
 case $part in
   kernels)
     bench 120 field_gpu field_bench --sizes 128 --points 300 1000 --batches 1 256
@@ -45,15 +55,14 @@ case $part in
     bench 200 sim_gpu sim_bench --batches 1,64,1024 --steps 10
     ;;
   short)
-    bench 70 film_gpu film_bench --presets paper --samplers ddim
-    bench 190 infer_gpu_ddim infer_bench --variants dp tfdp --samplers ddim --dtypes float32 bfloat16 --cast-every-step
-    bench 90 field_gpu_b256 field_bench --sizes 128 --points 1000 --batches 256
+    bench 120 conv_gpu conv_bench --preset gpu --parts chunk train --batch 256 --dtype bfloat16 --chunk-dtype float32
+    latency_benches
     ;;
   profile)
     bench 300 profile_gpu profile_bench --variants dp tfdp --parts chunk train --batch 256 --dtype bfloat16
     ;;
   latency)
-    bash "$0" "$out" short
+    latency_benches
     bench 200 profile_gpu_tfdp profile_bench --variants tfdp --parts chunk train --batch 256 --dtype bfloat16
     ;;
   eval)

@@ -122,8 +122,13 @@ def test_every_part_of_the_gpu_suite_passes_its_benches_options_they_accept(tmp_
         "benchmarks.field_bench", "benchmarks.infer_bench", "benchmarks.sim_bench"]
     assert [(args.batch, args.dtype) for _, args in benches["train"]] == [
         (32, "float32"), (32, "bfloat16"), (256, "bfloat16")]
-    assert [module for module, _ in benches["latency"]] == (
-        [module for module, _ in benches["short"]] + ["benchmarks.profile_bench"])
+    assert [module for module, _ in benches["short"]] == [
+        "benchmarks.conv_bench", "benchmarks.film_bench", "benchmarks.infer_bench", "benchmarks.field_bench"]
+    conv = benches["short"][0][1]
+    assert (conv.preset, conv.parts, conv.batch, conv.dtype, conv.chunk_dtype, conv.quick) == (
+        "gpu", ["chunk", "train"], 256, "bfloat16", "float32", False)
+    assert [module for module, _ in benches["latency"]] == (  # short's but conv_bench, within 10 minutes
+        [module for module, _ in benches["short"][1:]] + ["benchmarks.profile_bench"])
     (profile,) = [args for _, args in benches["profile"]]
     assert profile.variants == ["dp", "tfdp"] and profile.parts == ["chunk", "train"]
     assert benches["latency"][-1][1].variants == ["tfdp"]
