@@ -11,13 +11,14 @@ become GEMMs. For the preset's UNet and condition width this times, side by side
          the UNet's output w.r.t. its parameters (batched, the condition's FiLM terms included).
 
     python -m benchmarks.conv_bench [--preset gpu] [--parts chunk train] [--batch 256]
-        [--dtype bfloat16] [--chunk-dtype float32] [--rounds 5] [--quick] [--json FILE]
+        [--dtype bfloat16] [--chunk-dtype float32] [--rounds 9] [--quick] [--json FILE]
 
 The 'gpu' preset has the paper's networks with a 16-step horizon (16 -> 8 -> 4 in the UNet).
 ``--quick`` checks the script on a CPU: the smoke preset's UNet, batch 8, 2 rounds, programs
 compiled unoptimised (``UNOPTIMISED``: about half the compile time); its timings are not results.
-Each call is compiled, then timed (the median of ``--rounds`` rounds); the speed-up is the xla
-row's time over the row's. The same command runs on CPU and GPU.
+Both impls' calls are compiled, then timed in alternating rounds (``timing.time_interleaved``);
+a row's time is the median of its rounds, its speed-up the median of the rounds' ratios of the
+xla call's time to its own (``timing.paired_ratio``). The same command runs on CPU and GPU.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks.film_bench import ACTION_DIM, condition_width
-from benchmarks.timing import compile_seconds, report, run_meta, save_rows, time_call
+from benchmarks.timing import compile_seconds, paired_ratio, report, run_meta, save_rows, time_interleaved
 from tfdp_jax.diffusion import make_sampler
 from tfdp_jax.jitting import UNOPTIMISED
 from tfdp_jax.models import ConditionalUnet1D, cast_weights
@@ -80,13 +81,15 @@ def train_call(config, impl: str, dtype: str, params, batch: int, compiler_optio
 
 def bench(config, part: str, dtype: str, batch: int, params, cond, rounds: int,
           compiler_options=None) -> list[dict]:
-    """One row per impl: ms per call, the speed-up over "xla", compile seconds."""
+    """One row per impl: ms per call, the speed-up over "xla" (paired rounds), compile seconds."""
     calls = {impl: chunk_call(config, impl, dtype, params, cond, compiler_options) if part == "chunk"
              else train_call(config, impl, dtype, params, batch, compiler_options) for impl in IMPLS}
-    rows = [{"part": part, "impl": impl, "dtype": dtype, "batch": batch, "compile_s": compile_seconds(call),
-             "ms": 1e3 * time_call(call, rounds)["median"]} for impl, call in calls.items()]
-    for row in rows:
-        row["speedup"] = rows[0]["ms"] / row["ms"]
+    rows = [{"part": part, "impl": impl, "dtype": dtype, "batch": batch, "compile_s": compile_seconds(call)}
+            for impl, call in calls.items()]
+    times = time_interleaved(list(calls.values()), rounds)
+    for row, measured in zip(rows, times):
+        row.update(ms=1e3 * measured["median"], rounds_ms=[1e3 * t for t in measured["rounds"]],
+                   speedup=paired_ratio(times[0]["rounds"], measured["rounds"]))
     return rows
 
 
@@ -107,7 +110,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--batch", type=int, default=256, help="the train part's batch")
     parser.add_argument("--dtype", default="bfloat16", choices=tuple(DTYPES), help="the train part's dtype")
     parser.add_argument("--chunk-dtype", default="float32", choices=tuple(DTYPES))
-    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=9, help="interleaved timing rounds per impl")
     parser.add_argument("--quick", action="store_true",
                         help="a CPU check of the script: --preset smoke --batch 8 --rounds 2, unoptimised")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
