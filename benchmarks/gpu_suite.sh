@@ -55,7 +55,7 @@ case $part in
     bench 200 sim_gpu sim_bench --batches 1,64,1024 --steps 10
     ;;
   short)
-    bench 120 conv_gpu conv_bench --preset gpu --parts chunk train --batch 256 --dtype bfloat16 --chunk-dtype float32
+    bench 180 conv_gpu conv_bench --preset gpu --parts chunk train --batch 256 --dtype bfloat16 --chunk-dtype float32
     latency_benches
     ;;
   profile)
