@@ -4,7 +4,7 @@
 #
 #   bash benchmarks/gpu_suite.sh OUT kernels   # field, infer and sim benches
 #   bash benchmarks/gpu_suite.sh OUT train     # train_bench: 4 variants, batch 32/256, f32/bf16
-#   bash benchmarks/gpu_suite.sh OUT short     # about 8 minutes: the UNet's convolutions as XLA's
+#   bash benchmarks/gpu_suite.sh OUT short     # about 9 minutes: the UNet's convolutions as XLA's
 #                                              # vs as matmuls (conv_bench: a DDIM-10 loop and a
 #                                              # batch-256 forward+backward), the FiLM change
 #                                              # (film_bench), DDIM-10 chunk latency (bfloat16
