@@ -224,6 +224,7 @@ def test_training_drives_the_loss_down_eightfold(dataset, tmp_path):
 _TWO_DEVICES = textwrap.dedent("""
     import dataclasses, json, sys
     import jax
+    import numpy as np
     from tfdp_jax.data import load_dataset
     from tfdp_jax.policy import SMOKE
     from tfdp_jax.training import TrainConfig, train
@@ -232,14 +233,23 @@ _TWO_DEVICES = textwrap.dedent("""
     policy = dataclasses.replace(SMOKE, variant="dp")
     dataset = load_dataset(data, policy.rendering)
     config = TrainConfig(**json.loads(sys.argv[3]))
-    _, _, history = train(policy, dataset, out, config, devices=jax.devices())
+    _, state, history = train(policy, dataset, out, config, devices=jax.devices())
     print("CURVE" + json.dumps(history["loss"].tolist()))
+    squares = lambda tree: [float((np.asarray(x, np.float64) ** 2).sum()) for x in jax.tree.leaves(tree)]
+    print("STATE" + json.dumps({"params": squares(state.params), "ema_params": squares(state.ema_params)}))
 """)
 
 
+def _squares(tree) -> np.ndarray:
+    """Each leaf's sum of squares, in float64: a fingerprint of a parameter tree."""
+    return np.array([(np.asarray(x, np.float64) ** 2).sum() for x in jax.tree.leaves(tree)])
+
+
 def test_two_devices_reproduce_one_device(dataset_dir, uninterrupted, tmp_path):
-    """The 2-device run compiles unoptimised (LLVM -O0): its 6 steps take no time, its compilation
-    about 60 % of the optimised one's; the code's float rounding may differ, within the bound."""
+    """The same losses at every step, and the same parameters and EMA parameters after the last
+    (each leaf's sum of squares). The 2-device run compiles unoptimised (LLVM -O0): its 6 steps
+    take no time, its compilation about 60 % of the optimised one's; the code's float rounding
+    may differ, within the bound."""
     flags = "--xla_force_host_platform_device_count=2 --xla_backend_optimization_level=0"
     env = dict(os.environ, XLA_FLAGS=flags,
                PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""),
@@ -250,7 +260,12 @@ def test_two_devices_reproduce_one_device(dataset_dir, uninterrupted, tmp_path):
          json.dumps(dataclasses.asdict(SHORT_RUN))],
         env=env, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
-    two = np.array(json.loads(result.stdout.split("CURVE")[-1]))
+    lines = {line[:5]: line[5:] for line in result.stdout.splitlines() if line[:5] in ("CURVE", "STATE")}
+    two = np.array(json.loads(lines["CURVE"]))
     one = uninterrupted[2]["loss"]  # the same run (seed, global batch, data) on one device
     assert two.shape == one.shape == (6,)
     np.testing.assert_allclose(two, one, rtol=1e-4)
+    state = json.loads(lines["STATE"])
+    for name in ("params", "ema_params"):
+        expected = _squares(getattr(uninterrupted[1], name))
+        np.testing.assert_allclose(state[name], expected, rtol=1e-4, err_msg=name)
