@@ -80,7 +80,12 @@ def _write_failure(error: Exception) -> str:
 
 
 @jax.jit
+@jax.jit
 def _all_finite(tree) -> jax.Array:
+    """Whether every entry of every leaf is finite (bool[]), in one compiled program: outside
+    ``jit`` each leaf shape compiled its own two programs at a run's first checkpoint, none of
+    them slow enough for the persistent cache to keep (``benchmarks/RESULTS.md``, "The test
+    suite")."""
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
 
 
