@@ -20,26 +20,16 @@ def time_call(call: Callable[[], object], rounds: int = 5, min_round_seconds: fl
     dispatch is included once per round, not once per call. Returns seconds per call:
     ``best`` (min over rounds), ``median`` and the raw ``rounds``.
     """
-    start = time.perf_counter()
-    jax.block_until_ready(call())
-    once = time.perf_counter() - start
-    calls = max(1, int(min_round_seconds / max(once, 1e-9)))
-    seconds = []
-    for _ in range(rounds):
-        start = time.perf_counter()
-        for _ in range(calls):
-            out = call()
-        jax.block_until_ready(out)
-        seconds.append((time.perf_counter() - start) / calls)
-    return {"best": min(seconds), "median": statistics.median(seconds), "rounds": seconds}
+    return time_interleaved([call], rounds, min_round_seconds)[0]
 
 
 def time_interleaved(calls: Sequence[Callable[[], object]], rounds: int = 5,
                      min_round_seconds: float = 0.2) -> list[dict]:
     """Times several compiled calls in alternating rounds: round r times ``calls[0]``, then
-    ``calls[1]``, ..., each as one round of ``time_call``, so that a drift of the machine's speed
-    during the run reaches every call alike, and two calls compare round by round
-    (``paired_ratio``). Returns, per call, what ``time_call`` returns."""
+    ``calls[1]``, ..., each as enough calls back to back to last ``min_round_seconds`` (sized by
+    one call each first), so that a drift of the machine's speed during the run reaches every
+    call alike, and two calls compare round by round (``paired_ratio``). Returns, per call,
+    seconds per call: ``best``, ``median`` and the raw ``rounds``."""
     counts = []
     for call in calls:
         start = time.perf_counter()

@@ -65,9 +65,8 @@ def shifted_matmul(x: jax.Array, kernel: jax.Array, offset: int, length: int, st
     return jnp.concatenate(columns, axis=-1) @ kernel.reshape(taps * c_in, c_out)
 
 
-class Conv1d(nn.Module):
-    """``nn.Conv(features, (kernel_size,), strides, padding=(padding,))``: (B, T, C_in) ->
-    (B, (T + p_lo + p_hi - k) // s + 1, features), computed as ``impl`` says."""
+class _Convolution(nn.Module):
+    """The fields and the parameters both layers share."""
 
     features: int
     kernel_size: int
@@ -76,13 +75,22 @@ class Conv1d(nn.Module):
     dtype: jnp.dtype | None = None
     impl: str = "xla"
 
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def _cast_operands(self, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(x, kernel, bias) cast to ``dtype``, the parameters made as flax's layers make them."""
         _check_impl(self.impl)
         kernel = self.param("kernel", nn.initializers.lecun_normal(),
                             (self.kernel_size, x.shape[-1], self.features), jnp.float32)
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
-        x, kernel, bias = promote_dtype(x, kernel, bias, dtype=self.dtype)
+        return promote_dtype(x, kernel, bias, dtype=self.dtype)
+
+
+class Conv1d(_Convolution):
+    """``nn.Conv(features, (kernel_size,), strides, padding=(padding,))``: (B, T, C_in) ->
+    (B, (T + p_lo + p_hi - k) // s + 1, features), computed as ``impl`` says."""
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        x, kernel, bias = self._cast_operands(x)
         low, high = self.padding
         if self.impl == "xla":
             y = lax.conv_general_dilated(x, kernel, (self.strides,), (self.padding,),
@@ -93,25 +101,14 @@ class Conv1d(nn.Module):
         return y + bias
 
 
-class ConvTranspose1d(nn.Module):
+class ConvTranspose1d(_Convolution):
     """``nn.ConvTranspose(features, (kernel_size,), strides, padding=(padding,))``: (B, T, C_in)
     -> (B, (T - 1) s + p_lo + p_hi - k + 2, features), computed as ``impl`` says (the matmul form
     needs kernel_size >= strides, so that every output phase has a tap)."""
 
-    features: int
-    kernel_size: int
-    strides: int = 1
-    padding: tuple[int, int] = (0, 0)
-    dtype: jnp.dtype | None = None
-    impl: str = "xla"
-
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        _check_impl(self.impl)
-        kernel = self.param("kernel", nn.initializers.lecun_normal(),
-                            (self.kernel_size, x.shape[-1], self.features), jnp.float32)
-        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
-        x, kernel, bias = promote_dtype(x, kernel, bias, dtype=self.dtype)
+        x, kernel, bias = self._cast_operands(x)
         if self.impl == "xla":
             return lax.conv_transpose(x, kernel, (self.strides,), (self.padding,)) + bias
         s, (low, high) = self.strides, self.padding
