@@ -15,6 +15,9 @@
 #   bash benchmarks/gpu_suite.sh OUT latency   # about 9 minutes: short's benches but conv_bench,
 #                                              # then the profile of tfdp alone (for a call with
 #                                              # less time)
+#   bash benchmarks/gpu_suite.sh OUT chunks    # about 6 minutes: chunk latency of dp and tfdp for
+#                                              # DDIM-10, DDPM-100 and flow-10, float32 and bfloat16,
+#                                              # with the UNet's convolutions as XLA's and as matmuls
 #   bash benchmarks/gpu_suite.sh OUT eval      # about 5 minutes: closed-loop evaluation episodes/s
 #                                              # at 24 and 256 seeds (eval_bench)
 #   bash benchmarks/gpu_suite.sh OUT graphs    # about 6 minutes: tfdp's DDIM-10 chunk latency,
@@ -25,8 +28,8 @@
 # Each bench writes OUT/<bench>_<config>.json (the card's name inside) and its log beside it;
 # a bench that overruns its time slot is stopped and the next one runs.
 set -u
-out=${1:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency|eval|graphs}
-part=${2:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency|eval|graphs}
+out=${1:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency|chunks|eval|graphs}
+part=${2:?usage: gpu_suite.sh OUT kernels|train|short|profile|latency|chunks|eval|graphs}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 
@@ -65,6 +68,10 @@ case $part in
     latency_benches
     bench 200 profile_gpu_tfdp profile_bench --variants tfdp --parts chunk train --batch 256 --dtype bfloat16
     ;;
+  chunks)
+    bench 480 infer_gpu_chunks infer_bench --variants dp tfdp --samplers ddim ddpm flow \
+      --dtypes float32 bfloat16 --conv-impls xla matmul
+    ;;
   eval)
     bench 300 eval_gpu eval_bench --seeds 24,256 --variant tfdp --preset gpu
     ;;
@@ -86,5 +93,5 @@ case $part in
         --samplers ddim --dtypes float32 --unroll 1 10
     done
     ;;
-  *) echo "unknown part $part (kernels, train, short, profile, latency, eval or graphs)" >&2; exit 2 ;;
+  *) echo "unknown part $part (kernels, train, short, profile, latency, chunks, eval or graphs)" >&2; exit 2 ;;
 esac

@@ -10,11 +10,13 @@ In bfloat16 the denoising loop reads the UNet's weights cast once per chunk
 (``Policy.sampling_params``); ``--cast-every-step`` adds, beside each bfloat16 row, the baseline
 whose loop reads the float32 weights and casts them in every layer at every step. ``--unroll 1 10``
 times each configuration with 1 and with 10 denoising steps per iteration of the sampling loop
-(the samplers' ``unroll``: 10 makes DDIM-10 straight-line code).
+(the samplers' ``unroll``: 10 makes DDIM-10 straight-line code). ``--conv-impls xla matmul``
+times each configuration with the UNet's convolutions as XLA's and as matmuls
+(``PolicyConfig.unet_conv_impl``).
 
     python -m benchmarks.infer_bench [--variants dp tfdp] [--samplers ddpm ddim flow]
-        [--dtypes float32 bfloat16] [--cast-every-step] [--unroll 1 ...] [--image-size 128]
-        [--json FILE]
+        [--dtypes float32 bfloat16] [--cast-every-step] [--unroll 1 ...] [--conv-impls xla ...]
+        [--image-size 128] [--json FILE]
 
 The same command runs on CPU and GPU. It prints milliseconds per chunk (the median of
 ``--rounds`` rounds) and tfdp's overhead over dp for the same sampler and dtype (the paper: dp
@@ -35,6 +37,7 @@ import numpy as np
 from flax import struct
 
 from benchmarks.timing import compile_seconds, paired_ratio, report, run_meta, save_rows, time_interleaved
+from tfdp_jax.models.conv1d import IMPLS as CONV_IMPLS
 from tfdp_jax.policy import PAPER, Normalizer, Policy, Runner
 from tfdp_jax.trace import Camera
 
@@ -73,10 +76,10 @@ class Unrolled(Policy):
 
 
 def make_runner(variant: str, sampler: str, dtype: str, image_size: int,
-                cast_once: bool = True, unroll: int = 1) -> tuple[Runner, Camera]:
+                cast_once: bool = True, unroll: int = 1, conv_impl: str = "xla") -> tuple[Runner, Camera]:
     kind, steps = SAMPLERS[sampler]
     config = dataclasses.replace(PAPER, variant=variant, sampler=kind, num_inference_steps=steps,
-                                 dtype=dtype, image_size=image_size)
+                                 dtype=dtype, image_size=image_size, unet_conv_impl=conv_impl)
     if cast_once:
         policy = Unrolled(normalizer=workspace_normalizer(), config=config, action_dim=4, unroll=unroll)
     else:
@@ -95,10 +98,10 @@ def observation(image_size: int, rng: jax.Array) -> dict:
 
 
 def replanning_state(variant: str, sampler: str, dtype: str, image_size: int, cast_once: bool = True,
-                     unroll: int = 1):
+                     unroll: int = 1, conv_impl: str = "xla"):
     """(runner, state, obs): the policy with random weights in a state mid-episode (100 trace
     points) that re-plans at its next step, and an observation for that step."""
-    runner, camera = make_runner(variant, sampler, dtype, image_size, cast_once, unroll)
+    runner, camera = make_runner(variant, sampler, dtype, image_size, cast_once, unroll, conv_impl)
     state = runner.init(camera, EPISODE_STEPS)
     obs = observation(image_size, jax.random.key(1))
     warm = jax.jit(lambda r, s, o: r.frame(s, o)[1])
@@ -111,8 +114,8 @@ replanning_step = jax.jit(lambda runner, state, obs, rng: runner.step(state, obs
 """One ``Runner.step`` that re-plans, returning the actions."""
 
 
-def bench_group(configs: list[tuple[str, bool, int]], sampler: str, dtype: str, args) -> list[dict]:
-    """Rows for ``configs`` ((variant, cast_once, unroll) each) of one sampler and dtype, timed
+def bench_group(configs: list[tuple[str, bool, int, str]], sampler: str, dtype: str, args) -> list[dict]:
+    """Rows for ``configs`` ((variant, cast_once, unroll, conv_impl) each) of one sampler and dtype, timed
     side by side: every configuration is compiled first, then their chunks (and trace updates)
     are timed in alternating rounds (``timing.time_interleaved``). Each row's ``vs_dp`` is tfdp's
     (or another variant's) time over dp's of the same configuration, the median of the rounds'
@@ -120,13 +123,14 @@ def bench_group(configs: list[tuple[str, bool, int]], sampler: str, dtype: str, 
     rng = jax.random.key(2)
     frame = jax.jit(lambda r, s, o: r.frame(s, o)[0])
     rows, chunks, updates = [], [], []
-    for variant, cast_once, unroll in configs:
-        runner, state, obs = replanning_state(variant, sampler, dtype, args.image_size, cast_once, unroll)
+    for variant, cast_once, unroll, conv_impl in configs:
+        runner, state, obs = replanning_state(variant, sampler, dtype, args.image_size, cast_once, unroll,
+                                              conv_impl)
         chunk = lambda runner=runner, state=state, obs=obs: replanning_step(runner, state, obs, rng)
         update = lambda runner=runner, state=state, obs=obs: frame(runner, state, obs)
         rows.append({"variant": variant, "sampler": sampler, "dtype": dtype, "image_size": args.image_size,
                      "weights_cast": None if dtype == "float32" else "once" if cast_once else "every step",
-                     "unroll": unroll, "compile_s": compile_seconds(chunk)})
+                     "unroll": unroll, "conv_impl": conv_impl, "compile_s": compile_seconds(chunk)})
         compile_seconds(update)
         chunks.append(chunk)
         updates.append(update)
@@ -135,22 +139,22 @@ def bench_group(configs: list[tuple[str, bool, int]], sampler: str, dtype: str, 
     for row, chunk, update in zip(rows, chunk_times, update_times):
         row.update(chunk_ms=1e3 * chunk["median"], chunk_rounds_ms=[1e3 * t for t in chunk["rounds"]],
                    trace_update_ms=1e3 * update["median"])
-    dp_rounds = {(r["weights_cast"], r["unroll"]): c["rounds"]
-                 for r, c in zip(rows, chunk_times) if r["variant"] == "dp"}
+    same = lambda row: (row["weights_cast"], row["unroll"], row["conv_impl"])
+    dp_rounds = {same(r): c["rounds"] for r, c in zip(rows, chunk_times) if r["variant"] == "dp"}
     for row, chunk in zip(rows, chunk_times):
-        base = dp_rounds.get((row["weights_cast"], row["unroll"]))
+        base = dp_rounds.get(same(row))
         row["vs_dp"] = None if base is None or row["variant"] == "dp" else paired_ratio(chunk["rounds"], base) - 1
     return rows
 
 
 def format_table(rows: list[dict]) -> str:
-    lines = ["| variant | sampler | dtype | weights cast | unroll | chunk ms | trace update ms | vs dp "
-             "| compile s |",
-             "|---|---|---|---|---:|---:|---:|---:|---:|"]
+    lines = ["| variant | sampler | dtype | weights cast | unroll | convs | chunk ms | trace update ms "
+             "| vs dp | compile s |",
+             "|---|---|---|---|---:|---|---:|---:|---:|---:|"]
     for r in rows:
         overhead = "" if r["vs_dp"] is None else f"{100 * r['vs_dp']:+.1f} %"
         lines.append(f"| {r['variant']} | {r['sampler']} | {r['dtype']} | {r['weights_cast'] or '-'} "
-                     f"| {r.get('unroll', 1)} | {r['chunk_ms']:.2f} "
+                     f"| {r.get('unroll', 1)} | {r.get('conv_impl', 'xla')} | {r['chunk_ms']:.2f} "
                      f"| {r['trace_update_ms']:.3f} | {overhead} | {r['compile_s']:.1f} |")
     return "\n".join(lines)
 
@@ -169,6 +173,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--unroll", nargs="+", type=int, default=[1], metavar="STEPS",
                         help="denoising steps per iteration of the sampling loop, one row per value "
                              "(default: 1, a loop)")
+    parser.add_argument("--conv-impls", nargs="+", default=["xla"], choices=CONV_IMPLS,
+                        help="the UNet's convolutions, one row per value (default: xla)")
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--rounds", type=int, default=9, help="interleaved timing rounds per configuration")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
@@ -192,8 +198,9 @@ def main(argv=None) -> None:
             runs = [(True, unroll) for unroll in args.unroll]
             if dtype == "bfloat16" and args.cast_every_step:
                 runs.append((False, 1))
-            group = bench_group([(variant, cast_once, unroll) for cast_once, unroll in runs
-                                 for variant in args.variants], sampler, dtype, args)
+            group = bench_group([(variant, cast_once, unroll, conv_impl) for conv_impl in args.conv_impls
+                                 for cast_once, unroll in runs for variant in args.variants],
+                                sampler, dtype, args)
             rows += group
             print("\n".join(format_table(group).splitlines()[2:]), flush=True)
             save_rows(meta, rows, args.json)

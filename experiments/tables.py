@@ -168,7 +168,8 @@ def read_benchmarks(folder: str) -> dict[str, list[dict]]:
             for row in data["rows"]:
                 cast = f", weights cast {row['weights_cast']}" if row.get("weights_cast") else ""
                 unrolled = f", {row['unroll']} steps per loop iteration" if row.get("unroll", 1) != 1 else ""
-                setting = (f"{data['meta']['device']}, {row['sampler']}, {row['dtype']}{cast}{unrolled}, "
+                convs = f", convolutions as {row['conv_impl']}" if row.get("conv_impl", "xla") != "xla" else ""
+                setting = (f"{data['meta']['device']}, {row['sampler']}, {row['dtype']}{cast}{unrolled}{convs}, "
                            f"{row['image_size']} px")
                 groups.setdefault(setting, {})[row["variant"]] = row["chunk_ms"]
                 if row.get("vs_dp") is not None:

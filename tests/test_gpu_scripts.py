@@ -115,7 +115,7 @@ def _bench_commands(tmp_path, part):
 
 def test_every_part_of_the_gpu_suite_passes_its_benches_options_they_accept(tmp_path):
     benches = {}
-    for part in ("kernels", "train", "short", "profile", "latency", "eval", "graphs"):
+    for part in ("kernels", "train", "short", "profile", "latency", "chunks", "eval", "graphs"):
         (tmp_path / part).mkdir()
         benches[part] = _bench_commands(tmp_path / part, part)
     assert [module for module, _ in benches["kernels"]] == [
@@ -132,6 +132,10 @@ def test_every_part_of_the_gpu_suite_passes_its_benches_options_they_accept(tmp_
     (profile,) = [args for _, args in benches["profile"]]
     assert profile.variants == ["dp", "tfdp"] and profile.parts == ["chunk", "train"]
     assert benches["latency"][-1][1].variants == ["tfdp"]
+    ((module, chunks),) = benches["chunks"]
+    assert module == "benchmarks.infer_bench" and chunks.variants == ["dp", "tfdp"]
+    assert (chunks.samplers, chunks.dtypes, chunks.conv_impls) == (
+        ["ddim", "ddpm", "flow"], ["float32", "bfloat16"], ["xla", "matmul"])
     ((module, evaluation),) = benches["eval"]
     assert module == "benchmarks.eval_bench" and evaluation.seeds == [24, 256]
     assert [pathlib.Path(args.json).name for _, args in benches["graphs"]] == [
@@ -172,7 +176,7 @@ def test_an_unknown_gpu_suite_part_is_refused_with_the_known_ones(tmp_path):
     result = subprocess.run(["bash", str(SUITE), str(tmp_path), "everything"], capture_output=True,
                             text=True, timeout=60)
     assert result.returncode == 2
-    assert "kernels, train, short, profile, latency, eval or graphs" in result.stderr
+    assert "kernels, train, short, profile, latency, chunks, eval or graphs" in result.stderr
 
 
 def test_replicate_gpu_runs_each_pattern_in_its_own_logged_process_with_the_options(tmp_path):

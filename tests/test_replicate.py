@@ -134,6 +134,14 @@ def test_q3_reads_benchmark_json_and_says_not_measured_without_it(tmp_path):
     lines = tables.table_q3(tables.read_benchmarks(str(tmp_path)), "b").splitlines()
     assert ("| ours: GPU X, ddim, bfloat16, weights cast once, 128 px (infer.json) | 8.00 ms | "
             "not measured | not measured | 8.50 ms (+2.0 %, paired) |") in lines
+    # rows with the UNet's convolutions as matmuls: a setting of their own beside XLA's
+    matmul = [dict(row, conv_impl="matmul", chunk_ms=row["chunk_ms"] / 2) for row in paired]
+    (tmp_path / "infer.json").write_text(json.dumps({**infer, "rows": paired + matmul}))
+    lines = tables.table_q3(tables.read_benchmarks(str(tmp_path)), "b").splitlines()
+    assert ("| ours: GPU X, ddim, bfloat16, weights cast once, 128 px (infer.json) | 8.00 ms | "
+            "not measured | not measured | 8.50 ms (+2.0 %, paired) |") in lines
+    assert ("| ours: GPU X, ddim, bfloat16, weights cast once, convolutions as matmul, 128 px (infer.json) "
+            "| 4.00 ms | not measured | not measured | 4.25 ms (+2.0 %, paired) |") in lines
 
 
 # ---------------------------------------------------------------- the command
