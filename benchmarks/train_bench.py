@@ -1,7 +1,8 @@
 """Train-step throughput and peak device memory of the four variants.
 
     python -m benchmarks.train_bench [--preset paper] [--batch 32] [--image-size 128]
-        [--dtype float32] [--sampler ddpm] [--steps 20] [--devices N] [--json FILE]
+        [--dtype float32] [--sampler ddpm] [--conv-impls xla matmul] [--steps 20] [--devices N]
+        [--json FILE]
 
 For each variant: a synthetic dataset of the given image size (``tfdp_jax.data.synthetic``), the
 pmapped train step of ``tfdp_jax.training`` (sampling its own batch on the device, donating the
@@ -11,7 +12,8 @@ backend reports it (GPU), "n/a" otherwise (CPU); it is the process's peak so far
 from the cheapest (dp) up. "step MiB" is XLA's own peak for the compiled step (arguments, outputs,
 temporaries; ``memory_analysis``), comparable across variants in one process, and the FLOP/s are
 XLA's ``cost_analysis`` count over the measured step time, as a fraction of the card's dense peak
-(``PEAK_FLOPS``). Runs unchanged on CPU and GPU.
+(``PEAK_FLOPS``). ``--conv-impls`` gives each variant a row per way of computing the UNet's
+convolutions (``PolicyConfig.unet_conv_impl``). Runs unchanged on CPU and GPU.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import jax
 from tfdp_jax.data import load_dataset
 from tfdp_jax.data.synthetic import write_synthetic_dataset
 from tfdp_jax.files import write_json
+from tfdp_jax.models.conv1d import IMPLS as CONV_IMPLS
 from tfdp_jax.policy import Policy
 from tfdp_jax.presets import PRESETS
 from tfdp_jax.training import (Hyperparameters, TrainConfig, create_train_state, make_train_step,
@@ -70,12 +73,12 @@ def card_peak_flops(device, dtype: str) -> float | None:
     return None
 
 
-def compiled_step(variant: str, args, dataset, devices):
+def compiled_step(variant: str, conv_impl: str, args, dataset, devices):
     """(compiled step, its inputs (state, data, normalizer, hyperparameters), compile seconds,
-    policy): ``variant`` with ``args.preset``'s networks, ``args.dtype`` and ``args.sampler``, at
-    global batch ``args.batch`` over ``devices``."""
+    policy): ``variant`` with ``args.preset``'s networks, ``args.dtype``, ``args.sampler`` and the
+    UNet's convolutions as ``conv_impl``, at global batch ``args.batch`` over ``devices``."""
     policy_config = dataclasses.replace(PRESETS[args.preset].policy, variant=variant, dtype=args.dtype,
-                                        sampler=args.sampler)
+                                        sampler=args.sampler, unet_conv_impl=conv_impl)
     policy = Policy.for_dataset(policy_config, dataset)
     config = TrainConfig(batch_size=args.batch, num_steps=10_000)
     inputs = (replicate(create_train_state(policy, config), devices), replicate(dataset, devices),
@@ -86,9 +89,9 @@ def compiled_step(variant: str, args, dataset, devices):
     return compiled, inputs, time.perf_counter() - start, policy
 
 
-def bench_variant(variant, args, dataset, devices) -> dict:
+def bench_variant(variant, conv_impl, args, dataset, devices) -> dict:
     compiled, (state, data, normalizer, hyperparameters), compile_s, policy = compiled_step(
-        variant, args, dataset, devices)
+        variant, conv_impl, args, dataset, devices)
     state, metrics = compiled(state, data, normalizer, hyperparameters)
     jax.block_until_ready(metrics)
     start = time.perf_counter()
@@ -100,7 +103,8 @@ def bench_variant(variant, args, dataset, devices) -> dict:
     peak = peak_memory(devices[0])
     step_bytes, flops = compiled_cost(compiled)
     card_flops = card_peak_flops(devices[0], args.dtype)
-    return {"variant": variant, "obs_steps": policy.config.obs_steps, "params": int(params),
+    return {"variant": variant, "conv_impl": conv_impl, "obs_steps": policy.config.obs_steps,
+            "params": int(params),
             "compile_s": round(compile_s, 2), "step_ms": round(1e3 * seconds, 2),
             "samples_per_s": round(args.batch / seconds, 1),
             "peak_bytes": peak if peak is not None else "n/a",
@@ -127,6 +131,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
     parser.add_argument("--sampler", default="ddpm", choices=("ddpm", "ddim", "flow"))
+    parser.add_argument("--conv-impls", nargs="+", default=["xla"], choices=CONV_IMPLS,
+                        help="the UNet's convolutions, a row per value and variant (default: xla)")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per variant")
     parser.add_argument("--devices", type=int, default=1)
     parser.add_argument("--variants", default=",".join(VARIANTS))
@@ -144,18 +150,18 @@ def main(argv=None) -> int:
         dataset = load_dataset(folder, PRESETS[args.preset].policy.rendering)
     print(f"{devices[0].device_kind} x{len(devices)}; preset {args.preset}, batch {args.batch}, "
           f"{args.image_size}x{args.image_size}, {args.dtype}, {args.sampler}, {args.steps} steps")
-    print(f"{'variant':<11} {'obs':>3} {'params':>11} {'compile s':>9} {'step ms':>9} "
+    print(f"{'variant':<11} {'convs':<6} {'obs':>3} {'params':>11} {'compile s':>9} {'step ms':>9} "
           f"{'samples/s':>10} {'peak MiB':>9} {'step MiB':>9} {'TFLOP/s':>8} {'of peak':>8}")
     results = []
-    for variant in args.variants.split(","):
-        r = bench_variant(variant, args, dataset, devices)
+    for variant, conv_impl in [(v, impl) for v in args.variants.split(",") for impl in args.conv_impls]:
+        r = bench_variant(variant, conv_impl, args, dataset, devices)
         results.append(r)
         mib = {k: f"{r[k] / 2**20:.0f}" if r[k] != "n/a" else "n/a" for k in ("peak_bytes", "step_bytes")}
         tflops = (f"{r['flops_per_step'] / r['step_ms'] / 1e9:.1f}"
                   if r["flops_per_step"] != "n/a" else "n/a")
         fraction = (f"{100 * r['peak_flops_fraction']:.1f}%"
                     if r["peak_flops_fraction"] != "n/a" else "n/a")
-        print(f"{variant:<11} {r['obs_steps']:>3} {r['params']:>11,} {r['compile_s']:>9.1f} "
+        print(f"{variant:<11} {conv_impl:<6} {r['obs_steps']:>3} {r['params']:>11,} {r['compile_s']:>9.1f} "
               f"{r['step_ms']:>9.1f} {r['samples_per_s']:>10.1f} {mib['peak_bytes']:>9} "
               f"{mib['step_bytes']:>9} {tflops:>8} {fraction:>8}", flush=True)
         if args.json:  # after every variant, so that a run stopped early keeps what it measured

@@ -177,12 +177,15 @@ def read_benchmarks(folder: str) -> dict[str, list[dict]]:
             found["inference"] += [{"source": source, "setting": s, "values": v, "vs_dp": paired.get(s, {})}
                                    for s, v in groups.items()]
         elif "config" in data and "results" in data:
-            values = {row["variant"]: row["step_bytes"] / 2**20 for row in data["results"]
-                      if isinstance(row.get("step_bytes"), (int, float))}
-            if values:
-                config = data["config"]
+            config = data["config"]
+            by_impl: dict[str, dict] = {}
+            for row in data["results"]:
+                if isinstance(row.get("step_bytes"), (int, float)):
+                    by_impl.setdefault(row.get("conv_impl", "xla"), {})[row["variant"]] = row["step_bytes"] / 2**20
+            for impl, values in by_impl.items():
+                convs = f", convolutions as {impl}" if impl != "xla" else ""
                 setting = (f"{data['device']}, {config['preset']} preset, batch {config['batch']}, "
-                           f"{config['dtype']}, {config['image_size']} px")
+                           f"{config['dtype']}{convs}, {config['image_size']} px")
                 found["training_memory"].append({"source": source, "setting": setting, "values": values})
     return found
 

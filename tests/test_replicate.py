@@ -134,6 +134,15 @@ def test_q3_reads_benchmark_json_and_says_not_measured_without_it(tmp_path):
     lines = tables.table_q3(tables.read_benchmarks(str(tmp_path)), "b").splitlines()
     assert ("| ours: GPU X, ddim, bfloat16, weights cast once, 128 px (infer.json) | 8.00 ms | "
             "not measured | not measured | 8.50 ms (+2.0 %, paired) |") in lines
+    # train_bench rows per way of computing the UNet's convolutions: a setting each
+    both = [dict(row, conv_impl=impl, step_bytes=row["step_bytes"] * scale)
+            for row in memory["results"] for impl, scale in (("xla", 1), ("matmul", 2))]
+    (tmp_path / "train.json").write_text(json.dumps({**memory, "results": both}))
+    lines = tables.table_q3(tables.read_benchmarks(str(tmp_path)), "b").splitlines()
+    assert ("| ours: GPU X, paper preset, batch 32, float32, 128 px (train.json) | 1,024 MiB | "
+            "3,072 MiB (+200.0 %) | not measured | not measured |") in lines
+    assert ("| ours: GPU X, paper preset, batch 32, float32, convolutions as matmul, 128 px (train.json) "
+            "| 2,048 MiB | 6,144 MiB (+200.0 %) | not measured | not measured |") in lines
     # rows with the UNet's convolutions as matmuls: a setting of their own beside XLA's
     matmul = [dict(row, conv_impl="matmul", chunk_ms=row["chunk_ms"] / 2) for row in paired]
     (tmp_path / "infer.json").write_text(json.dumps({**infer, "rows": paired + matmul}))
