@@ -14,17 +14,17 @@ where DDPM and DDIM sample one network, trained with the preset's core where tha
 benchmark JSON in ``--bench-dir`` (``experiments.tables.read_benchmarks``) and trains nothing.
 
 For each cell in turn it collects the task's demonstrations if they are not cached under
-``--data-root`` (shared by all cells of the task), trains (``experiments.train.run_job``), evaluates
-clean and, for a Table 2 cell, disturbed, each evaluation's ``results.json`` and ``paths.npz``
-written into the cell's folder as soon as it is done. A cell whose results of the same seeds,
-camera and time limit are there, evaluated at its run's latest checkpoint, is skipped, and an
-interrupted cell resumes from its last checkpoint, so a replicate run again continues where it
-stopped. A cell that fails (its run busy in another process, a NaN loss) leaves the others to
-run; an interrupt stops them all. ``--cells`` picks cells by glob patterns ('keyboard/*',
-'*/tfdp/ddim', 'drawers/dp'), so that the work can be spread over several sessions into one
-``--out``; ``--dry-run`` lists the cells and which are finished, and runs nothing;
-``--collect-only`` collects the chosen cells' demonstrations and stops (before several replicate
-processes share them, ``experiments/replicate_gpu.sh``).
+``--data-root`` (shared by all cells of the task), trains (``experiments.train.run_job``),
+evaluates clean and, for a Table 2 cell, disturbed (on an accelerator both compile beside the
+training), each evaluation's ``results.json`` and ``paths.npz`` written into the cell's folder as
+soon as it is done. A cell whose results of the same seeds, camera and time limit are there,
+evaluated at its run's latest checkpoint, is skipped, and an interrupted cell resumes from its last
+checkpoint, so a replicate run again continues where it stopped. A cell that fails (its run busy in
+another process, a NaN loss) leaves the others to run; an interrupt stops them all. ``--cells``
+picks cells by glob patterns ('keyboard/*', '*/tfdp/ddim', 'drawers/dp'), so that the work can be
+spread over several sessions into one ``--out``; ``--dry-run`` lists the cells and which are
+finished, and runs nothing; ``--collect-only`` collects the chosen cells' demonstrations and stops
+(before several replicate processes share them, ``experiments/replicate_gpu.sh``).
 
 Writes into ``--out`` (default ``runs/replicate_<preset>``, ``..._tilt<DEG>`` with
 ``--global-camera-tilt``): ``runs/<task>/<variant>_<sampler>/`` (the training runs),
@@ -166,6 +166,7 @@ def run_cell(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> int:
     """Trains (or resumes) and evaluates one cell, skipping what is finished; the exit code."""
     run = cells.run_folder(args.out, cell, core)
     clean_folder = cells.cell_folder(args.out, cell)
+    folder = cells.cell_folder(args.out, cell, args.disturbance)
     policy, config = cell_configs(args, cell, core)
     sampler = None if cell.core == policy.sampler else cell.core  # the other of ddpm / ddim
     clean = finished(args, cell, seeds)
@@ -174,14 +175,14 @@ def run_cell(args, cell: cells.Cell, disturbed: bool, core: str, seeds) -> int:
     if clean is None:
         print(f"== {cell.name}: training {run}, evaluating into {clean_folder}", file=sys.stderr, flush=True)
         evaluation = train.EvalOptions(tuple(seeds), sampler=sampler, max_steps=args.eval_max_steps,
-                                       out=clean_folder)
+                                       out=clean_folder,
+                                       disturbed=((args.disturbance, folder),) if disturbed else ())
         code, _ = train.run_job(policy, config, run, task=cell.task, data_root=args.data_root,
                                 episodes=cell_episodes(args), image_size=args.image_size,
                                 global_camera_tilt=args.global_camera_tilt, evaluation=evaluation,
                                 resume=True, devices=args.devices)
         if code != 0:
             return code
-    folder = cells.cell_folder(args.out, cell, args.disturbance)
     if disturbed and finished(args, cell, seeds, args.disturbance) is None:
         print(f"== {cell.name}: evaluating {run} at disturbance {args.disturbance} into {folder}",
               file=sys.stderr, flush=True)

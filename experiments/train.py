@@ -207,6 +207,9 @@ class EvalOptions:
       max_steps: the episodes' time limit in control steps (None: the task's).
       epochs: a learning curve: also evaluate at these epochs (``curve_epochs``).
       out: the folder of the final evaluation's files (None: the run folder).
+      disturbed: (level, folder) pairs: the final evaluation also at these visual disturbance
+        levels (``tfdp_jax.sim.disturbance``), each into its folder, compiled beside training as
+        the clean one is.
     """
 
     seeds: tuple[int, ...]
@@ -215,6 +218,7 @@ class EvalOptions:
     max_steps: int | None = None
     epochs: tuple[float, ...] = ()
     out: str | None = None
+    disturbed: tuple[tuple[int, str], ...] = ()
 
 
 def compile_beside_training() -> bool:
@@ -387,33 +391,36 @@ class SnapshotEvaluation:
     """A job's closed-loop evaluations during training (``run_training``'s ``evaluation``): one
     compiled program for all of a run's snapshots on the sim ``task``, as ``options`` say. Each
     snapshot's results go to ``<out>/curve/epoch_<E>/``, and a line per snapshot to
-    ``<out>/curve.json``; the final one to ``options.out`` (default: ``<out>``)'s ``results.json``.
-    A resumed run (``resume``) keeps the points of ``curve.json`` before its first snapshot."""
+    ``<out>/curve.json``; the final one to ``options.out`` (default: ``<out>``)'s ``results.json``,
+    and, for each of ``options.disturbed``, the final evaluation at that disturbance level (one
+    more compiled program each) to its folder. A resumed run (``resume``) keeps the points of
+    ``curve.json`` before its first snapshot."""
 
     def __init__(self, task: str, options: EvalOptions, resume: bool = False):
         self.task, self.options, self.resume = task, options, resume
-        self.evaluator, self.curve, self.final = None, None, None
+        self.evaluators, self.curve, self.final = {}, None, None
 
     def start(self, policy, state, out: str) -> None:
-        """Starts compiling the evaluation beside the training that is about to begin
-        (``PolicyEvaluator.compile_ahead``)."""
-        self._evaluator(policy, out).compile_ahead(state.ema_params)
+        """Starts compiling the evaluations (clean, then each disturbed one) beside the training
+        that is about to begin (``PolicyEvaluator.compile_ahead``)."""
+        for level in (0, *(level for level, _ in self.options.disturbed)):
+            self._evaluator(policy, out, level).compile_ahead(state.ema_params)
 
-    def _evaluator(self, policy, out: str):
+    def _evaluator(self, policy, out: str, disturbance: int = 0):
         from experiments.evaluate import PolicyEvaluator, with_sampler
         from tfdp_jax.training import recorded_scene
 
-        if self.evaluator is None:
+        if disturbance not in self.evaluators:
             options = self.options
             # The bar reports from inside the compiled rollout, and a program with host callbacks
             # is never stored in JAX's compilation cache: without a terminal to show it, leave it
             # out, so that a resumed or repeated run reuses the compiled evaluation.
-            self.evaluator = PolicyEvaluator(
+            self.evaluators[disturbance] = PolicyEvaluator(
                 with_sampler(policy, options.sampler, options.sample_steps), options.seeds,
                 task=self.task, max_steps=options.max_steps, scene=recorded_scene(out),
-                show_bar=sys.stderr.isatty(),
+                disturbance=disturbance, show_bar=sys.stderr.isatty(),
                 progress=lambda message: print(message, file=sys.stderr, flush=True))
-        return self.evaluator
+        return self.evaluators[disturbance]
 
     def __call__(self, epochs: float, policy, state, out: str, final: bool) -> None:
         options, evaluator = self.options, self._evaluator(policy, out)
@@ -429,6 +436,11 @@ class SnapshotEvaluation:
         print(f"epoch {epochs:g} (step {step}): {summary_line(results)}", file=sys.stderr, flush=True)
         if final:
             self.final = results
+            for level, folder in options.disturbed:
+                disturbed = self._evaluator(policy, out, level)(state.ema_params, folder, checkpoint=out,
+                                                                checkpoint_step=step, epochs=epochs)
+                print(f"epoch {epochs:g} (step {step}), disturbance {level}: {summary_line(disturbed)}",
+                      file=sys.stderr, flush=True)
 
 
 def _points_before(path: str, step: int) -> list[dict]:

@@ -273,6 +273,29 @@ def test_a_cell_with_its_clean_results_is_only_evaluated_disturbed(tmp_path, mon
     assert "| TF-DP | not run | 91.67 % | 50.00 % (1 / 2) | 91.67 % |" in (tmp_path / "tables.md").read_text()
 
 
+def test_a_table_ii_cell_evaluates_disturbed_in_its_training_job_and_not_again(tmp_path, monkeypatch):
+    out = str(tmp_path)
+    jobs = []
+
+    def job(policy, config, run, **options):
+        evaluation = options["evaluation"]
+        jobs.append((policy.variant, evaluation.out, evaluation.disturbed))
+        write_cell(out, f"keyboard/{policy.variant}/ddim", [WIN, WIN])
+        for level, _ in evaluation.disturbed:  # what the job's final evaluation writes
+            write_cell(out, f"keyboard/{policy.variant}/ddim", [WIN, LATE], disturbance=level)
+        return 0, None
+
+    monkeypatch.setattr(train, "run_job", job)
+    monkeypatch.setattr(evaluate, "run_evaluation", no_job)
+    assert replicate.main(["--tables", "1,2", "--cells", "keyboard/tfdp", "keyboard/dp_histact",
+                           "--disturbance", "2", "--preset", "quick", "--eval-seeds", "2", "--out", out]) == 0
+    cell = os.path.join(out, "cells", "keyboard")
+    # DP-HistAct is not in Table II: its job evaluates clean only
+    assert sorted(jobs) == [("dp_histact", f"{cell}/dp_histact/ddim", ()),
+                            ("tfdp", f"{cell}/tfdp/ddim", ((2, f"{cell}/tfdp/ddim/disturbed_2"),))]
+    assert "| TF-DP | not run | 91.67 % | 50.00 % (1 / 2) | 91.67 % |" in (tmp_path / "tables.md").read_text()
+
+
 def test_cells_picks_by_pattern_and_each_core_gets_its_network(tmp_path, monkeypatch):
     jobs = []
 

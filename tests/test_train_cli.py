@@ -1,5 +1,7 @@
 """experiments.train's flags map onto the configurations as documented (no training here)."""
 
+import os
+
 import pytest
 
 from experiments import train
@@ -145,7 +147,7 @@ def test_a_resumed_learning_curve_keeps_the_points_before_it(tmp_path, resume, c
     (tmp_path / "curve.json").write_text(json.dumps(old))
     options = train.EvalOptions(seeds=(0,), sampler=None, sample_steps=None, max_steps=None)
     snapshots = train.SnapshotEvaluation("keyboard", options, resume=resume)
-    snapshots.evaluator = lambda params, folder, **_: {
+    snapshots.evaluators[0] = lambda params, folder, **_: {
         "task": "keyboard", "variant": "tfdp", "sampler": "ddim", "sampler_steps": 10,
         "success": [True], "success_rate": 0.9, "failures": {},
         "files": {"results": f"{folder}/results.json"}}
@@ -153,3 +155,41 @@ def test_a_resumed_learning_curve_keeps_the_points_before_it(tmp_path, resume, c
     curve = json.loads((tmp_path / "curve.json").read_text())
     assert [p["step"] for p in curve] == ([500, 1000, 1500] if resume else [1500])
     assert curve[-1]["success_rate"] == 0.9 and curve[:-1] == (old[:2] if resume else [])
+
+
+def test_the_final_evaluation_also_runs_disturbed_each_compiled_ahead_beside_training(tmp_path, monkeypatch):
+    """With ``disturbed``, start() compiles the clean and each disturbed evaluation ahead, and the
+    final snapshot writes each into its own folder at the same step; earlier snapshots stay clean."""
+    import types
+
+    from experiments import evaluate
+
+    built, ahead, written = [], [], []
+
+    class Recording:
+        def __init__(self, policy, seeds, *, disturbance=0, **_):
+            self.disturbance = disturbance
+            built.append(disturbance)
+
+        def compile_ahead(self, params):
+            ahead.append(self.disturbance)
+
+        def __call__(self, params, folder, **provenance):
+            written.append((self.disturbance, folder, provenance["checkpoint_step"]))
+            return {"task": "keyboard", "variant": "tfdp", "sampler": "ddim", "sampler_steps": 10,
+                    "success": [True], "success_rate": 1.0, "failures": {},
+                    "files": {"results": f"{folder}/results.json"}}
+
+    monkeypatch.setattr(evaluate, "PolicyEvaluator", Recording)
+    run, clean, disturbed = (str(tmp_path / name) for name in ("run", "clean", "disturbed_1"))
+    os.makedirs(run)
+    options = train.EvalOptions(seeds=(0,), out=clean, disturbed=((1, disturbed),))
+    snapshots = train.SnapshotEvaluation("keyboard", options)
+    policy = types.SimpleNamespace(config=types.SimpleNamespace(sampler="ddim"))
+    snapshots.start(policy, types.SimpleNamespace(ema_params=None), run)
+    assert built == [0, 1] and ahead == [0, 1]
+    state = types.SimpleNamespace(ema_params=None)
+    snapshots(50.0, policy, types.SimpleNamespace(step=500, **vars(state)), run, final=False)
+    snapshots(150.0, policy, types.SimpleNamespace(step=1500, **vars(state)), run, final=True)
+    assert written == [(0, f"{run}/curve/epoch_50", 500), (0, clean, 1500), (1, disturbed, 1500)]
+    assert built == [0, 1]  # one compiled program per level, reused
