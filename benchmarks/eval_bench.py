@@ -7,10 +7,11 @@ policy's sampler every ``n_action_steps`` steps; ``vmap`` over seeds on an accel
 of all seeds' steps on the CPU) and times its runs: episodes/s and control steps/s summed over the
 seeds. The policy has the preset's networks with random weights: its time per chunk does not
 depend on their values, and every episode runs to the time limit (``--max-steps``, default the
-task's), as a failing policy's would.
+task's), as a failing policy's would. ``--conv-impls xla matmul`` gives each number of seeds a
+row per way of computing the UNet's convolutions (``PolicyConfig.unet_conv_impl``).
 
     python -m benchmarks.eval_bench [--seeds 24,256] [--variant tfdp] [--preset gpu]
-        [--image-size 128] [--max-steps N] [--rounds 2] [--json FILE]
+        [--image-size 128] [--max-steps N] [--conv-impls xla ...] [--rounds 2] [--json FILE]
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import jax
 from benchmarks.infer_bench import workspace_normalizer
 from benchmarks.timing import report, run_meta, save_rows
 from tfdp_jax.eval import compile_evaluation
+from tfdp_jax.models.conv1d import IMPLS as CONV_IMPLS
 from tfdp_jax.policy import VARIANTS, Policy, Runner
 from tfdp_jax.presets import PRESETS
 from tfdp_jax.sim import make_env
@@ -37,15 +39,16 @@ def bench(env, runner: Runner, seeds: int, rounds: int) -> dict:
                                     for round_ in range(rounds))
     steps = env.max_steps
     chunks = seeds * -(-steps // runner.policy.config.n_action_steps)
-    return {"seeds": seeds, "max_steps": steps, "compile_s": evaluation.compile_seconds,
+    return {"seeds": seeds, "conv_impl": runner.policy.config.conv_impl, "max_steps": steps,
+            "compile_s": evaluation.compile_seconds,
             "run_s": run_seconds, "episodes_per_s": seeds / run_seconds,
             "control_steps_per_s": seeds * steps / run_seconds, "chunks_per_s": chunks / run_seconds}
 
 
 def format_table(rows: list[dict]) -> str:
-    lines = ["| seeds | steps each | compile s | run s | episodes/s | control steps/s | chunks/s |",
-             "|---:|---:|---:|---:|---:|---:|---:|"]
-    lines += [f"| {r['seeds']} | {r['max_steps']} | {r['compile_s']:.1f} | {r['run_s']:.2f} "
+    lines = ["| seeds | convs | steps each | compile s | run s | episodes/s | control steps/s | chunks/s |",
+             "|---:|---|---:|---:|---:|---:|---:|---:|"]
+    lines += [f"| {r['seeds']} | {r.get('conv_impl', 'xla')} | {r['max_steps']} | {r['compile_s']:.1f} | {r['run_s']:.2f} "
               f"| {r['episodes_per_s']:.1f} | {r['control_steps_per_s']:,.0f} | {r['chunks_per_s']:,.0f} |"
               for r in rows]
     return "\n".join(lines)
@@ -60,6 +63,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--max-steps", type=int, default=None,
                         help="control steps per episode (default: the task's)")
+    parser.add_argument("--conv-impls", nargs="+", default=["auto"], choices=("auto", *CONV_IMPLS),
+                        help="the UNet's convolutions, a row per value (default: auto, the library's "
+                             "choice: matmul on the CPU, xla elsewhere)")
     parser.add_argument("--rounds", type=int, default=2, help="timed runs per number of seeds")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = parser.parse_args(argv)
@@ -79,8 +85,11 @@ def main(argv=None) -> None:
         options["max_steps"] = args.max_steps
     env = make_env("keyboard", **options)
     config = dataclasses.replace(PRESETS[args.preset].policy, variant=args.variant, image_size=args.image_size)
-    policy = Policy(normalizer=workspace_normalizer(), config=config, action_dim=4)
-    runner = Runner(policy=policy, params=policy.init(jax.random.key(0)))
+    runners = []
+    for impl in args.conv_impls:  # the same parameters for both impls
+        policy = Policy(normalizer=workspace_normalizer(), config=dataclasses.replace(config, unet_conv_impl=impl),
+                        action_dim=4)
+        runners.append(Runner(policy=policy, params=policy.init(jax.random.key(0))))
     meta = run_meta(benchmark="eval_bench", task="keyboard", variant=args.variant, preset=args.preset,
                     image_size=args.image_size, sampler=config.sampler, n_action_steps=config.n_action_steps,
                     unit="median seconds of one evaluation run; rates summed over its seeds")
@@ -89,9 +98,10 @@ def main(argv=None) -> None:
           flush=True)
     rows = []
     for seeds in args.seeds:
-        rows.append(bench(env, runner, seeds, args.rounds))
-        print(format_table(rows[-1:]).splitlines()[-1], flush=True)
-        save_rows(meta, rows, args.json)
+        for runner in runners:
+            rows.append(bench(env, runner, seeds, args.rounds))
+            print(format_table(rows[-1:]).splitlines()[-1], flush=True)
+            save_rows(meta, rows, args.json)
     report(format_table(rows), meta, rows, args.json)
 
 

@@ -130,7 +130,8 @@ def bench_group(configs: list[tuple[str, bool, int, str]], sampler: str, dtype: 
         update = lambda runner=runner, state=state, obs=obs: frame(runner, state, obs)
         rows.append({"variant": variant, "sampler": sampler, "dtype": dtype, "image_size": args.image_size,
                      "weights_cast": None if dtype == "float32" else "once" if cast_once else "every step",
-                     "unroll": unroll, "conv_impl": conv_impl, "compile_s": compile_seconds(chunk)})
+                     "unroll": unroll, "conv_impl": runner.policy.config.conv_impl,
+                     "compile_s": compile_seconds(chunk)})
         compile_seconds(update)
         chunks.append(chunk)
         updates.append(update)
@@ -173,8 +174,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--unroll", nargs="+", type=int, default=[1], metavar="STEPS",
                         help="denoising steps per iteration of the sampling loop, one row per value "
                              "(default: 1, a loop)")
-    parser.add_argument("--conv-impls", nargs="+", default=["xla"], choices=CONV_IMPLS,
-                        help="the UNet's convolutions, one row per value (default: xla)")
+    parser.add_argument("--conv-impls", nargs="+", default=["auto"], choices=("auto", *CONV_IMPLS),
+                        help="the UNet's convolutions, one row per value (default: auto, the library's "
+                             "choice: matmul on the CPU, xla elsewhere)")
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--rounds", type=int, default=9, help="interleaved timing rounds per configuration")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON")

@@ -291,6 +291,17 @@ def test_resuming_with_another_variant_or_recipe_lists_every_difference(finished
     assert "train.learning_rate: saved 0.001, now 0.0003" in message
 
 
+def test_resuming_with_other_convolutions_continues_the_run_and_computes_with_them(finished_run, dataset,
+                                                                                   tmp_path):
+    """How the UNet's convolutions compute is not part of the model (the same parameters and
+    outputs): a run trained with 'auto' resumes with 'xla', and the resumed policy uses it."""
+    assert POLICY.unet_conv_impl == "auto"
+    run = _copy(finished_run, tmp_path)
+    policy, state, history = train_loop(dataclasses.replace(POLICY, unet_conv_impl="xla"), dataset, run,
+                                        SHORT_RUN, resume=True)
+    assert policy.config.unet_conv_impl == "xla" and int(state.step) == 6 and len(history["step"]) == 0
+
+
 def test_training_afresh_into_a_run_folder_is_refused_before_anything_is_written(finished_run, dataset,
                                                                                    tmp_path, capsys):
     with pytest.raises(RunFolderError, match=r"holds the checkpoints of a run \(up to step 6\); resume it"):

@@ -40,10 +40,18 @@ def test_paper_defaults_and_variant_windows():
 
 
 @pytest.mark.parametrize("change", [{"variant": "tfdp_full"}, {"sampler": "ddpx"},
-                                    {"horizon": 5}, {"crop_fraction": 0.0}, {"dtype": "float16"}])
+                                    {"horizon": 5}, {"crop_fraction": 0.0}, {"dtype": "float16"},
+                                    {"unet_conv_impl": "cudnn"}])
 def test_bad_configurations_are_rejected(change):
     with pytest.raises(ValueError, match=next(iter(change))):
         dataclasses.replace(PAPER, **change)
+
+
+def test_the_default_convolutions_are_matmuls_on_the_cpu_and_an_explicit_choice_is_kept():
+    assert jax.default_backend() == "cpu"
+    assert PAPER.unet_conv_impl == "auto" and PAPER.conv_impl == "matmul"
+    for impl in ("xla", "matmul"):
+        assert dataclasses.replace(PAPER, unet_conv_impl=impl).conv_impl == impl
 
 
 def test_normalizer_maps_the_fitted_range_to_minus_one_one():

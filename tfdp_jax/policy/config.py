@@ -21,6 +21,7 @@ import dataclasses
 import json
 import math
 
+import jax
 import jax.numpy as jnp
 
 from tfdp_jax.data.render import TraceRendering
@@ -67,8 +68,10 @@ class PolicyConfig:
         and quick presets shrink them; multiples of 16 for GroupNorm's 16-channel groups).
       ee_pos_widths: the end-effector MLP's layer widths.
       down_dims, kernel_size, n_groups, step_embed_dim: the ConditionalUnet1D.
-      unet_conv_impl: how the UNet's convolutions compute, 'xla' (XLA's convolution) or 'matmul'
-        (im2col matmuls, ``models/conv1d.py``); the same parameters either way.
+      unet_conv_impl: how the UNet's convolutions compute, 'xla' (XLA's convolution), 'matmul'
+        (im2col matmuls, ``models/conv1d.py``) or 'auto' (``conv_impl``: 'matmul' on the CPU,
+        'xla' elsewhere); the same parameters and outputs either way, so it is not part of a
+        trained model (a run resumes, and a checkpoint evaluates, with any).
       dtype: 'float32' or 'bfloat16' computation (parameters stay float32).
     """
 
@@ -92,11 +95,12 @@ class PolicyConfig:
     kernel_size: int = 5
     n_groups: int = 8
     step_embed_dim: int = 128
-    unet_conv_impl: str = "xla"
+    unet_conv_impl: str = "auto"
     dtype: str = "float32"
 
     def __post_init__(self):
-        choices = {"variant": VARIANTS, "sampler": KINDS, "image_pool": POOLS, "unet_conv_impl": CONV_IMPLS,
+        choices = {"variant": VARIANTS, "sampler": KINDS, "image_pool": POOLS,
+                   "unet_conv_impl": ("auto", *CONV_IMPLS),
                    "dtype": tuple(DTYPES)}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -141,6 +145,15 @@ class PolicyConfig:
     @property
     def jnp_dtype(self):
         return DTYPES[self.dtype]
+
+    @property
+    def conv_impl(self) -> str:
+        """``unet_conv_impl`` with 'auto' resolved for JAX's default backend: 'matmul' on the CPU,
+        where it ran the paper's DDIM-10 chunk 9.8 times and the quick preset's closed-loop
+        evaluation 1.9 times faster (``benchmarks/RESULTS.md``), 'xla' elsewhere."""
+        if self.unet_conv_impl != "auto":
+            return self.unet_conv_impl
+        return "matmul" if jax.default_backend() == "cpu" else "xla"
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2)

@@ -49,7 +49,7 @@ class PolicyNetwork(nn.Module):
         self.encoder = ObservationEncoder(cfg)
         self.unet = ConditionalUnet1D(down_dims=cfg.down_dims, kernel_size=cfg.kernel_size,
                                       n_groups=cfg.n_groups, step_embed_dim=cfg.step_embed_dim,
-                                      dtype=cfg.jnp_dtype, conv_impl=cfg.unet_conv_impl)
+                                      dtype=cfg.jnp_dtype, conv_impl=cfg.conv_impl)
 
     def encode(self, obs: dict[str, jax.Array]) -> jax.Array:
         """(B, G) global condition."""

@@ -89,17 +89,25 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
 
 
+COMPUTATION_ONLY = ("unet_conv_impl",)
+"""Policy fields that change how the networks compute, not what: a resumed run may differ in them."""
+
+
 def _saved_policy(out_dir: str, policy: Policy, config: TrainConfig) -> Policy:
-    """The run folder's policy (with its normaliser), which a resumed run must match exactly."""
+    """The run folder's policy (with its normaliser), which a resumed run must match exactly but in
+    ``COMPUTATION_ONLY`` (where it takes the new setting)."""
     saved, saved_config = read_run_files(out_dir)
     differences = [f"{kind}.{f.name}: saved {getattr(old, f.name)!r}, now {getattr(new, f.name)!r}"
                    for kind, old, new in (("policy", saved.config, policy.config),
                                           ("train", saved_config, config))
-                   for f in dataclasses.fields(old) if getattr(old, f.name) != getattr(new, f.name)]
+                   for f in dataclasses.fields(old)
+                   if getattr(old, f.name) != getattr(new, f.name)
+                   and not (kind == "policy" and f.name in COMPUTATION_ONLY)]
     if differences:
         raise RunFolderError(f"{out_dir}: resuming continues a run with its own configuration; "
                              f"differences: {'; '.join(differences)}")
-    return saved
+    now = {name: getattr(policy.config, name) for name in COMPUTATION_ONLY}
+    return saved.replace(config=dataclasses.replace(saved.config, **now))
 
 
 @jax.jit
