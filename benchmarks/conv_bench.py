@@ -24,6 +24,7 @@ xla call's time to its own (``timing.paired_ratio``). The same command runs on C
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 
 import jax
@@ -36,21 +37,20 @@ from tfdp_jax.jitting import UNOPTIMISED
 from tfdp_jax.models import ConditionalUnet1D, cast_weights
 from tfdp_jax.models.conv1d import IMPLS
 from tfdp_jax.policy.config import DTYPES
+from tfdp_jax.policy.network import unet_of
 from tfdp_jax.presets import PRESETS
 
 PARTS = ("chunk", "train")
 
 
-def unet_of(config, impl: str, dtype: str) -> ConditionalUnet1D:
+def unet_with(config, impl: str, dtype: str) -> ConditionalUnet1D:
     """The UNet of the policy ``config`` with convolutions ``impl``, computing in ``dtype``."""
-    return ConditionalUnet1D(down_dims=config.down_dims, kernel_size=config.kernel_size,
-                             n_groups=config.n_groups, step_embed_dim=config.step_embed_dim,
-                             dtype=DTYPES[dtype], conv_impl=impl)
+    return unet_of(dataclasses.replace(config, unet_conv_impl=impl, dtype=dtype))
 
 
 def chunk_call(config, impl: str, dtype: str, params, cond, compiler_options=None):
     """() -> a DDIM sample (1, horizon, A): the policy's denoising loop."""
-    unet = unet_of(config, impl, dtype)
+    unet = unet_with(config, impl, dtype)
     sampler = make_sampler("ddim", config.num_train_steps)
     shape = (1, config.prediction_horizon, ACTION_DIM)
 
@@ -65,7 +65,7 @@ def chunk_call(config, impl: str, dtype: str, params, cond, compiler_options=Non
 
 def train_call(config, impl: str, dtype: str, params, batch: int, compiler_options=None):
     """() -> the gradient of mean((unet(x, t, c) - noise)^2) w.r.t. the parameters at ``batch``."""
-    unet = unet_of(config, impl, dtype)
+    unet = unet_with(config, impl, dtype)
     keys = jax.random.split(jax.random.key(2), 4)
     x = jax.random.normal(keys[0], (batch, config.prediction_horizon, ACTION_DIM))
     noise = jax.random.normal(keys[1], x.shape)
@@ -124,7 +124,7 @@ def main(argv=None) -> None:
     compiler_options = UNOPTIMISED if args.quick else None
     config = PRESETS[args.preset].policy
     cond = jax.random.normal(jax.random.key(0), (1, condition_width(config)))
-    unet = unet_of(config, "xla", "float32")
+    unet = unet_with(config, "xla", "float32")
     sample = jnp.zeros((1, config.prediction_horizon, ACTION_DIM))
     params = jax.jit(unet.init, compiler_options=UNOPTIMISED)(  # runs once
         jax.random.key(3), sample, jnp.zeros((1,), jnp.int32), cond)

@@ -39,6 +39,13 @@ class ObservationEncoder(nn.Module):
         return features.reshape(features.shape[0], -1)
 
 
+def unet_of(cfg: PolicyConfig) -> ConditionalUnet1D:
+    """The noise predictor of ``cfg``: its UNet widths, computing in its dtype with its convolutions
+    (``PolicyConfig.conv_impl``)."""
+    return ConditionalUnet1D(down_dims=cfg.down_dims, kernel_size=cfg.kernel_size, n_groups=cfg.n_groups,
+                             step_embed_dim=cfg.step_embed_dim, dtype=cfg.jnp_dtype, conv_impl=cfg.conv_impl)
+
+
 class PolicyNetwork(nn.Module):
     """The noise (or velocity) predictor conditioned on encoded observations."""
 
@@ -47,9 +54,7 @@ class PolicyNetwork(nn.Module):
     def setup(self):
         cfg = self.config
         self.encoder = ObservationEncoder(cfg)
-        self.unet = ConditionalUnet1D(down_dims=cfg.down_dims, kernel_size=cfg.kernel_size,
-                                      n_groups=cfg.n_groups, step_embed_dim=cfg.step_embed_dim,
-                                      dtype=cfg.jnp_dtype, conv_impl=cfg.conv_impl)
+        self.unet = unet_of(cfg)
 
     def encode(self, obs: dict[str, jax.Array]) -> jax.Array:
         """(B, G) global condition."""
