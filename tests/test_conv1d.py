@@ -147,7 +147,10 @@ def test_the_unet_has_one_parameter_tree_and_one_function_for_both_impls():
 def test_the_policy_configuration_picks_the_unet_conv_impl_and_refuses_unknown_ones():
     args = train.parse_args(["--data", "unused", "--preset", "smoke", "--set", "policy.unet_conv_impl=matmul"])
     policy, _ = train.build_configs(args)
-    assert policy.unet_conv_impl == "matmul" and SMOKE.unet_conv_impl == "xla"
+    assert policy.unet_conv_impl == "matmul" and SMOKE.unet_conv_impl == "auto"
     assert PolicyNetwork(policy).bind({}).unet.conv_impl == "matmul"
-    with pytest.raises(ValueError, match=r"unet_conv_impl must be one of \('xla', 'matmul'\), got 'fft'"):
+    xla = dataclasses.replace(SMOKE, unet_conv_impl="xla")
+    assert PolicyNetwork(xla).bind({}).unet.conv_impl == "xla"
+    assert PolicyNetwork(SMOKE).bind({}).unet.conv_impl == "matmul"  # 'auto' on the CPU
+    with pytest.raises(ValueError, match=r"unet_conv_impl must be one of \('auto', 'xla', 'matmul'\), got 'fft'"):
         dataclasses.replace(SMOKE, unet_conv_impl="fft")
