@@ -48,8 +48,9 @@ def bench(env, runner: Runner, seeds: int, rounds: int) -> dict:
 def format_table(rows: list[dict]) -> str:
     lines = ["| seeds | convs | steps each | compile s | run s | episodes/s | control steps/s | chunks/s |",
              "|---:|---|---:|---:|---:|---:|---:|---:|"]
-    lines += [f"| {r['seeds']} | {r.get('conv_impl', 'xla')} | {r['max_steps']} | {r['compile_s']:.1f} | {r['run_s']:.2f} "
-              f"| {r['episodes_per_s']:.1f} | {r['control_steps_per_s']:,.0f} | {r['chunks_per_s']:,.0f} |"
+    lines += [f"| {r['seeds']} | {r.get('conv_impl', 'xla')} | {r['max_steps']} | {r['compile_s']:.1f} "
+              f"| {r['run_s']:.2f} | {r['episodes_per_s']:.1f} | {r['control_steps_per_s']:,.0f} "
+              f"| {r['chunks_per_s']:,.0f} |"
               for r in rows]
     return "\n".join(lines)
 
@@ -86,9 +87,9 @@ def main(argv=None) -> None:
     env = make_env("keyboard", **options)
     config = dataclasses.replace(PRESETS[args.preset].policy, variant=args.variant, image_size=args.image_size)
     runners = []
-    for impl in args.conv_impls:  # the same parameters for both impls
-        policy = Policy(normalizer=workspace_normalizer(), config=dataclasses.replace(config, unet_conv_impl=impl),
-                        action_dim=4)
+    for impl in args.conv_impls:  # the same parameters for every impl
+        policy = Policy(normalizer=workspace_normalizer(), action_dim=4,
+                        config=dataclasses.replace(config, unet_conv_impl=impl))
         runners.append(Runner(policy=policy, params=policy.init(jax.random.key(0))))
     meta = run_meta(benchmark="eval_bench", task="keyboard", variant=args.variant, preset=args.preset,
                     image_size=args.image_size, sampler=config.sampler, n_action_steps=config.n_action_steps,

@@ -132,8 +132,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
     parser.add_argument("--sampler", default="ddpm", choices=("ddpm", "ddim", "flow"))
     parser.add_argument("--conv-impls", nargs="+", default=["auto"], choices=("auto", *CONV_IMPLS),
-                        help="the UNet's convolutions, a row per value and variant (default: auto, the library's "
-                             "choice: matmul on the CPU, xla elsewhere)")
+                        help="the UNet's convolutions, a row per value and variant (default: auto, "
+                             "the library's choice: matmul on the CPU, xla elsewhere)")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per variant")
     parser.add_argument("--devices", type=int, default=1)
     parser.add_argument("--variants", default=",".join(VARIANTS))
@@ -162,7 +162,8 @@ def main(argv=None) -> int:
                   if r["flops_per_step"] != "n/a" else "n/a")
         fraction = (f"{100 * r['peak_flops_fraction']:.1f}%"
                     if r["peak_flops_fraction"] != "n/a" else "n/a")
-        print(f"{variant:<11} {r['conv_impl']:<6} {r['obs_steps']:>3} {r['params']:>11,} {r['compile_s']:>9.1f} "
+        print(f"{variant:<11} {r['conv_impl']:<6} {r['obs_steps']:>3} {r['params']:>11,} "
+              f"{r['compile_s']:>9.1f} "
               f"{r['step_ms']:>9.1f} {r['samples_per_s']:>10.1f} {mib['peak_bytes']:>9} "
               f"{mib['step_bytes']:>9} {tflops:>8} {fraction:>8}", flush=True)
         if args.json:  # after every variant, so that a run stopped early keeps what it measured

@@ -169,8 +169,8 @@ def read_benchmarks(folder: str) -> dict[str, list[dict]]:
                 cast = f", weights cast {row['weights_cast']}" if row.get("weights_cast") else ""
                 unrolled = f", {row['unroll']} steps per loop iteration" if row.get("unroll", 1) != 1 else ""
                 convs = f", convolutions as {row['conv_impl']}" if row.get("conv_impl", "xla") != "xla" else ""
-                setting = (f"{data['meta']['device']}, {row['sampler']}, {row['dtype']}{cast}{unrolled}{convs}, "
-                           f"{row['image_size']} px")
+                setting = (f"{data['meta']['device']}, {row['sampler']}, {row['dtype']}"
+                           f"{cast}{unrolled}{convs}, {row['image_size']} px")
                 groups.setdefault(setting, {})[row["variant"]] = row["chunk_ms"]
                 if row.get("vs_dp") is not None:
                     paired.setdefault(setting, {})[row["variant"]] = row["vs_dp"]
@@ -181,7 +181,8 @@ def read_benchmarks(folder: str) -> dict[str, list[dict]]:
             by_impl: dict[str, dict] = {}
             for row in data["results"]:
                 if isinstance(row.get("step_bytes"), (int, float)):
-                    by_impl.setdefault(row.get("conv_impl", "xla"), {})[row["variant"]] = row["step_bytes"] / 2**20
+                    per_variant = by_impl.setdefault(row.get("conv_impl", "xla"), {})
+                    per_variant[row["variant"]] = row["step_bytes"] / 2**20
             for impl, values in by_impl.items():
                 convs = f", convolutions as {impl}" if impl != "xla" else ""
                 setting = (f"{data['device']}, {config['preset']} preset, batch {config['batch']}, "
