@@ -149,8 +149,7 @@ class PolicyConfig:
     @property
     def conv_impl(self) -> str:
         """``unet_conv_impl`` with 'auto' resolved for JAX's default backend: 'matmul' on the CPU,
-        where it ran the paper's DDIM-10 chunk 9.8 times and the quick preset's closed-loop
-        evaluation 1.9 times faster (``benchmarks/RESULTS.md``), 'xla' elsewhere."""
+        where it samples faster (``benchmarks/RESULTS.md``, conv_bench), 'xla' elsewhere."""
         if self.unet_conv_impl != "auto":
             return self.unet_conv_impl
         return "matmul" if jax.default_backend() == "cpu" else "xla"
