@@ -76,7 +76,7 @@ class Unrolled(Policy):
 
 
 def make_runner(variant: str, sampler: str, dtype: str, image_size: int,
-                cast_once: bool = True, unroll: int = 1, conv_impl: str = "xla") -> tuple[Runner, Camera]:
+                cast_once: bool = True, unroll: int = 1, conv_impl: str = "auto") -> tuple[Runner, Camera]:
     kind, steps = SAMPLERS[sampler]
     config = dataclasses.replace(PAPER, variant=variant, sampler=kind, num_inference_steps=steps,
                                  dtype=dtype, image_size=image_size, unet_conv_impl=conv_impl)
@@ -98,7 +98,7 @@ def observation(image_size: int, rng: jax.Array) -> dict:
 
 
 def replanning_state(variant: str, sampler: str, dtype: str, image_size: int, cast_once: bool = True,
-                     unroll: int = 1, conv_impl: str = "xla"):
+                     unroll: int = 1, conv_impl: str = "auto"):
     """(runner, state, obs): the policy with random weights in a state mid-episode (100 trace
     points) that re-plans at its next step, and an observation for that step."""
     runner, camera = make_runner(variant, sampler, dtype, image_size, cast_once, unroll, conv_impl)

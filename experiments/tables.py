@@ -149,6 +149,12 @@ def table_q4(results: Mapping[str, dict], tasks: Sequence[str]) -> str:
     return "\n".join([*lines, "", *_failure_table(results, cells)])
 
 
+def _convolutions(impl: str) -> str:
+    """A setting's words for the UNet's convolutions: none for XLA's (the benches' rows from before
+    they recorded it), ', convolutions as <impl>' otherwise."""
+    return "" if impl == "xla" else f", convolutions as {impl}"
+
+
 def read_benchmarks(folder: str) -> dict[str, list[dict]]:
     """The efficiency measurements in the benchmark JSON files of ``folder``:
     {'inference': [...], 'training_memory': [...]}, each item {'source': file name, 'setting':
@@ -168,7 +174,7 @@ def read_benchmarks(folder: str) -> dict[str, list[dict]]:
             for row in data["rows"]:
                 cast = f", weights cast {row['weights_cast']}" if row.get("weights_cast") else ""
                 unrolled = f", {row['unroll']} steps per loop iteration" if row.get("unroll", 1) != 1 else ""
-                convs = f", convolutions as {row['conv_impl']}" if row.get("conv_impl", "xla") != "xla" else ""
+                convs = _convolutions(row.get("conv_impl", "xla"))
                 setting = (f"{data['meta']['device']}, {row['sampler']}, {row['dtype']}"
                            f"{cast}{unrolled}{convs}, {row['image_size']} px")
                 groups.setdefault(setting, {})[row["variant"]] = row["chunk_ms"]
@@ -184,7 +190,7 @@ def read_benchmarks(folder: str) -> dict[str, list[dict]]:
                     per_variant = by_impl.setdefault(row.get("conv_impl", "xla"), {})
                     per_variant[row["variant"]] = row["step_bytes"] / 2**20
             for impl, values in by_impl.items():
-                convs = f", convolutions as {impl}" if impl != "xla" else ""
+                convs = _convolutions(impl)
                 setting = (f"{data['device']}, {config['preset']} preset, batch {config['batch']}, "
                            f"{config['dtype']}{convs}, {config['image_size']} px")
                 found["training_memory"].append({"source": source, "setting": setting, "values": values})

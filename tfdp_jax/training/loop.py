@@ -80,7 +80,6 @@ def _write_failure(error: Exception) -> str:
 
 
 @jax.jit
-@jax.jit
 def _all_finite(tree) -> jax.Array:
     """Whether every entry of every leaf is finite (bool[]), in one compiled program: outside
     ``jit`` each leaf shape compiled its own two programs at a run's first checkpoint, none of
